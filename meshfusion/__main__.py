@@ -1,0 +1,5 @@
+"""``python -m meshfusion`` is the ``meshfusion`` command."""
+
+from meshfusion.cli import main
+
+raise SystemExit(main())

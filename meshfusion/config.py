@@ -1,0 +1,407 @@
+"""Typed run configuration: one dataclass per stage plus the run, loaded from YAML presets.
+
+Each field carries a docstring (the string literal under it); ``field_docs`` reads them from this
+file's source, so they are the ``--help`` and error text (the nerfstudio ``base_config.py`` idea).
+Adding an option means adding one field with a default and a docstring; loading, type checking,
+``--set`` overrides, ``info`` and the resume comparison all follow from the dataclass.
+
+Layering (later wins): ``configs/default.yaml`` -> ``configs/<preset>.yaml`` -> ``--config FILE`` ->
+``--set a.b=value`` items. An unknown key is a UserError naming the nearest valid key.
+
+No torch here: ``meshfusion --help`` must stay instant.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import difflib
+import functools
+import inspect
+import types
+import textwrap
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from meshfusion.errors import UserError
+
+CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
+"""The top-level ``configs/`` folder of the (editable) install."""
+
+
+@dataclass
+class Stage1Config:
+    """Stage 1: a coarse NeRF trained by score distillation (DreamFusion, Poole et al. 2022)."""
+
+    steps: int = 1000
+    """Optimisation steps of the NeRF."""
+    resolution: int = 32
+    """Side in pixels of the square renders fed to the prior."""
+    grid_res: int = 32
+    """Side of the density/colour voxel grid of the radiance field."""
+    views_per_step: int = 4
+    """Camera views rendered per optimisation step (the SDS batch)."""
+    lr: float = 0.03
+    """Adam learning rate of the field."""
+    guidance_scale: float = 20.0
+    """Classifier-free guidance scale of the SDS gradient (DreamFusion uses a large one, Sec. 3)."""
+    t_min: float = 0.2
+    """Smallest diffusion time sampled for SDS, as a fraction of the schedule."""
+    t_max: float = 0.98
+    """Largest diffusion time sampled for SDS, as a fraction of the schedule."""
+    view_prompts: bool = True
+    """Append a view word (front/side/back/overhead view) to the prompt per camera (DreamFusion Sec. 3.2)."""
+    checkpoint_every: int = 100
+    """Write a checkpoint every this many steps (and always at the end)."""
+
+
+@dataclass
+class Stage2Config:
+    """Stage 2: a deformable tetrahedral surface (DMTet) refined through a soft rasterizer (Magic3D)."""
+
+    steps: int = 500
+    """Optimisation steps of the tet surface."""
+    resolution: int = 64
+    """Side in pixels of the square renders fed to the prior."""
+    tet_grid: Literal["regular", "adaptive"] = "regular"
+    """Tetrahedral grid: "regular" (a cube split into tets) or "adaptive" (pytetwild around the stage-1 surface)."""
+    tet_res: int = 48
+    """Cells per side of the regular tet grid (the adaptive grid's target edge length follows from it)."""
+    lr: float = 0.01
+    """Adam learning rate of the SDF values, vertex offsets and colours."""
+    guidance_scale: float = 20.0
+    """Classifier-free guidance scale of the SDS gradient."""
+    checkpoint_every: int = 100
+    """Write a checkpoint every this many steps (and always at the end)."""
+
+
+@dataclass
+class Stage3Config:
+    """Stage 3: clean, repair and simplify the mesh into a manifold, coloured triangle mesh."""
+
+    max_error: float = 0.005
+    """Largest allowed surface deviation of the simplified mesh, as a fraction of the bounding-box diagonal."""
+    max_faces: int | None = None
+    """Upper bound on the face count after simplification (null: only max_error limits it)."""
+    min_component_fraction: float = 0.02
+    """Drop connected components whose area is below this fraction of the largest component's."""
+
+
+@dataclass
+class RunConfig:
+    """Everything that determines a run besides the prompt."""
+
+    seed: int = 0
+    """Random seed; same seed and thread count give the same mesh, also across an interrupted and resumed run."""
+    device: str = "cpu"
+    """Torch device: "cpu" or "cuda" (or "cuda:N")."""
+    prior: str = "toy"
+    """2D diffusion prior: "toy" is the embedded toy-world prior (no downloads)."""
+    stage1: Stage1Config = field(default_factory=Stage1Config)
+    """Stage 1 settings (coarse NeRF)."""
+    stage2: Stage2Config = field(default_factory=Stage2Config)
+    """Stage 2 settings (DMTet refinement)."""
+    stage3: Stage3Config = field(default_factory=Stage3Config)
+    """Stage 3 settings (mesh cleanup)."""
+
+
+RESUME_MAY_DIFFER: frozenset[str] = frozenset(
+    {
+        "stage1.steps",
+        "stage2.steps",
+        "stage1.checkpoint_every",
+        "stage2.checkpoint_every",
+    }
+)
+"""Keys that may differ between the stored config and the one a resume asks for (step counts)."""
+
+
+# --- introspection ------------------------------------------------------------------------------
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """Field name -> the docstring written under it in the class body."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    body = ast.parse(textwrap.dedent(source)).body[0]
+    docs: dict[str, str] = {}
+    stmts = body.body  # type: ignore[attr-defined]
+    for node, nxt in zip(stmts, stmts[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def flat_fields(cls: type = RunConfig, prefix: str = "") -> dict[str, tuple[Any, str]]:
+    """Dotted key -> (type, docstring) for every leaf option, e.g. ``"stage1.steps" -> (int, "...")``."""
+    out: dict[str, tuple[Any, str]] = {}
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        tp = _hints(cls)[f.name]
+        key = prefix + f.name
+        if dataclasses.is_dataclass(tp):
+            out.update(flat_fields(tp, key + "."))
+        else:
+            out[key] = (tp, docs.get(f.name, ""))
+    return out
+
+
+def type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return " | ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join("null" if a is type(None) else type_name(a) for a in typing.get_args(tp))
+    return getattr(tp, "__name__", str(tp))
+
+
+def nearest_key(key: str, valid: list[str]) -> str:
+    """The valid key closest to ``key`` (difflib ratio), also matching on the last component."""
+    best = difflib.get_close_matches(key, valid, n=1, cutoff=0.0)
+    leaf = key.rsplit(".", 1)[-1]
+    by_leaf = difflib.get_close_matches(leaf, [v.rsplit(".", 1)[-1] for v in valid], n=1, cutoff=0.8)
+    if by_leaf and (not best or difflib.SequenceMatcher(None, key, best[0]).ratio() < 0.8):
+        candidates = [v for v in valid if v.rsplit(".", 1)[-1] == by_leaf[0]]
+        best = difflib.get_close_matches(key, candidates, n=1, cutoff=0.0) or candidates[:1]
+    return best[0] if best else valid[0]
+
+
+def check_value(key: str, tp: Any, value: Any, where: str) -> Any:
+    """Type-check ``value`` for the field ``key`` of type ``tp``; returns the (possibly widened) value."""
+
+    def bad() -> UserError:
+        return UserError(f"{where}: {key} must be {type_name(tp)}, got {value!r}")
+
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return check_value(key, a, value, where)
+            except UserError:
+                pass
+        raise bad()
+    if origin is Literal:
+        if value in typing.get_args(tp):
+            return value
+        raise bad()
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise bad()
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise bad()
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise bad()
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        raise bad()
+    raise bad()
+
+
+# --- dict <-> dataclass -------------------------------------------------------------------------
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """Nested plain dict (JSON/YAML-able) of a config dataclass."""
+    return dataclasses.asdict(cfg)
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def flat_dict(cfg: RunConfig) -> dict[str, Any]:
+    """Dotted key -> value."""
+    return _flatten(config_to_dict(cfg))
+
+
+def _apply(cfg: Any, data: dict[str, Any], where: str, prefix: str = "") -> None:
+    """Apply a nested mapping onto the dataclass ``cfg`` in place, checking keys and types."""
+    if not isinstance(data, dict):
+        raise UserError(f"{where}: expected a mapping of config keys, got {type(data).__name__}")
+    valid = list(flat_fields(RunConfig))
+    hints = _hints(type(cfg))
+    for name, value in data.items():
+        key = f"{prefix}{name}"
+        if not isinstance(name, str) or name not in hints:
+            raise UserError(
+                f"{where}: unknown config key '{key}' (did you mean '{nearest_key(str(key), valid)}'?)"
+            )
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp):
+            if value is None:
+                continue
+            if not isinstance(value, dict):
+                raise UserError(f"{where}: '{key}' is a section; give it keys, e.g. {key}.{dataclasses.fields(tp)[0].name}")
+            _apply(getattr(cfg, name), value, where, key + ".")
+        else:
+            setattr(cfg, name, check_value(key, tp, value, where))
+
+
+def config_from_dict(data: dict[str, Any], where: str = "config") -> RunConfig:
+    """Build a RunConfig from a nested dict (missing keys keep their defaults; unknown keys are an error)."""
+    cfg = RunConfig()
+    _apply(cfg, data, where)
+    validate_config(cfg, where)
+    return cfg
+
+
+def validate_config(cfg: RunConfig, where: str = "config") -> None:
+    """Range checks that types cannot express."""
+    for key, value in flat_dict(cfg).items():
+        leaf = key.rsplit(".", 1)[-1]
+        if leaf in ("steps", "resolution", "grid_res", "views_per_step", "tet_res", "checkpoint_every"):
+            if value < 1:
+                raise UserError(f"{where}: {key} must be at least 1, got {value}")
+        if leaf in ("lr", "max_error") and value <= 0:
+            raise UserError(f"{where}: {key} must be positive, got {value}")
+    if not 0.0 <= cfg.stage1.t_min < cfg.stage1.t_max <= 1.0:
+        raise UserError(f"{where}: need 0 <= stage1.t_min < stage1.t_max <= 1, got {cfg.stage1.t_min}, {cfg.stage1.t_max}")
+    if cfg.stage3.max_faces is not None and cfg.stage3.max_faces < 4:
+        raise UserError(f"{where}: stage3.max_faces must be at least 4 (or null), got {cfg.stage3.max_faces}")
+    dev = cfg.device
+    if not (dev == "cpu" or dev == "cuda" or (dev.startswith("cuda:") and dev[5:].isdigit())):
+        raise UserError(f"{where}: device must be cpu, cuda or cuda:N, got {dev!r}")
+
+
+# --- loading ------------------------------------------------------------------------------------
+
+
+def available_presets() -> list[str]:
+    return sorted(p.stem for p in CONFIGS_DIR.glob("*.yaml"))
+
+
+def _read_yaml(path: Path, what: str) -> dict[str, Any]:
+    import yaml
+
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise UserError(f"{what} not found: {path}") from None
+    except IsADirectoryError:
+        raise UserError(f"{what} is a folder, not a YAML file: {path}") from None
+    except OSError as e:
+        raise UserError(f"cannot read {what} {path}: {e.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UserError(f"{what} {path} is not valid YAML ({first})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UserError(f"{what} {path} must be a mapping of config keys")
+    return data
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """``"stage1.steps=300"`` -> ``("stage1.steps", 300)``; the value is parsed as a YAML scalar."""
+    import yaml
+
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part.isidentifier() for part in key.split(".")):
+        raise UserError(f"malformed --set '{item}': expected key=value, e.g. --set stage1.steps=300")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    if isinstance(value, (dict, list)):
+        raise UserError(f"malformed --set '{item}': the value must be a single number, word or true/false")
+    return key, value
+
+
+def apply_overrides(cfg: RunConfig, overrides: list[str]) -> RunConfig:
+    """Apply ``--set key=value`` items to a copy of ``cfg``."""
+    cfg = config_from_dict(config_to_dict(cfg))
+    fields_ = flat_fields(RunConfig)
+    valid = list(fields_)
+    for item in overrides:
+        key, value = parse_override(item)
+        if key not in fields_:
+            raise UserError(f"--set: unknown config key '{key}' (did you mean '{nearest_key(key, valid)}'?)")
+        tp = fields_[key][0]
+        raw = item.partition("=")[2].strip()
+        optional = type(None) in typing.get_args(tp)
+        if optional and raw.lower() in ("none", "null", "~"):
+            value = None
+        elif tp is str and value is not None and not isinstance(value, str):
+            # A str field given a bare number ("--set prior=123") keeps the text the user typed.
+            value = raw
+        *path, leaf = key.split(".")
+        target: Any = cfg
+        for part in path:
+            target = getattr(target, part)
+        setattr(target, leaf, check_value(key, tp, value, "--set"))
+    validate_config(cfg, "--set")
+    return cfg
+
+
+def load_config(preset: str | None, config_file: Path | None, overrides: list[str]) -> RunConfig:
+    """default.yaml, then the preset's overrides, then ``config_file``, then ``--set`` items."""
+    cfg = RunConfig()
+    default = CONFIGS_DIR / "default.yaml"
+    if default.exists():
+        _apply(cfg, _read_yaml(default, "default config"), str(default))
+    if preset is not None and preset != "default":
+        path = CONFIGS_DIR / f"{preset}.yaml"
+        if not path.is_file() or "/" in preset or preset.startswith("."):
+            raise UserError(f"unknown preset '{preset}' (choose from: {', '.join(available_presets())})")
+        _apply(cfg, _read_yaml(path, "preset"), f"preset {preset}")
+    if config_file is not None:
+        _apply(cfg, _read_yaml(Path(config_file), "config file"), str(config_file))
+    validate_config(cfg, "config")
+    return apply_overrides(cfg, overrides)
+
+
+def config_diff(a: RunConfig, b: RunConfig) -> list[str]:
+    """Dotted keys whose values differ between two configs, sorted."""
+    fa, fb = flat_dict(a), flat_dict(b)
+    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
+
+
+def resume_conflicts(stored: RunConfig, requested: RunConfig) -> list[str]:
+    """Keys that differ and may not differ on resume (everything outside RESUME_MAY_DIFFER)."""
+    return [k for k in config_diff(stored, requested) if k not in RESUME_MAY_DIFFER]
+
+
+def describe_options() -> str:
+    """Every option with its type, default and docstring (for ``--help``)."""
+    defaults = flat_dict(RunConfig())
+    lines = []
+    for key, (tp, doc) in flat_fields(RunConfig).items():
+        lines.append(f"  {key} ({type_name(tp)}, default {defaults[key]!r}): {doc}")
+    return "\n".join(lines)
