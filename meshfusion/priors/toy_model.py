@@ -1,0 +1,116 @@
+"""The embedded toy prior's networks: a slot text encoder over the toy vocabulary and a small diffusers UNet.
+
+The UNet is diffusers' ``UNet2DConditionModel`` (the same code path that serves Stable Diffusion):
+text tokens enter through cross-attention; the continuous camera (azimuth and elevation as sin/cos,
+distance) enters through the projection class embedding that is added to the time embedding, as
+MVDream conditions on cameras (view words alone span ±45° of azimuth, and SDS then makes shapes
+that look the same from every yaw). Text-only priors ignore the camera.
+"""
+
+from __future__ import annotations
+
+
+import torch
+from torch import nn
+
+from meshfusion.toyworld.world import COLOURS, SHAPES, VIEWS, ToyPrompt
+
+RESOLUTION = 32
+TEXT_DIM = 64
+CAMERA_DIM = 6
+NUM_TOKENS = 4  # slots: shape, colour, mark, view
+
+UNET_CONFIG = dict(
+    sample_size=RESOLUTION,
+    in_channels=3,
+    out_channels=3,
+    block_out_channels=(32, 64, 64),
+    layers_per_block=1,
+    down_block_types=("DownBlock2D", "DownBlock2D", "CrossAttnDownBlock2D"),
+    up_block_types=("CrossAttnUpBlock2D", "UpBlock2D", "UpBlock2D"),
+    cross_attention_dim=TEXT_DIM,
+    attention_head_dim=32,
+    norm_num_groups=16,
+    class_embed_type="projection",
+    projection_class_embeddings_input_dim=CAMERA_DIM,
+)
+
+SCHEDULER_CONFIG = dict(num_train_timesteps=1000, beta_schedule="squaredcos_cap_v2", prediction_type="epsilon", clip_sample=False)
+
+
+def prompt_tokens(prompts: list[ToyPrompt | None]) -> torch.Tensor:
+    """Slot indices [B, 4] (shape, colour, mark, view); 0 is the empty slot, None is the unconditional prompt."""
+    rows = []
+    for p in prompts:
+        if p is None:
+            rows.append([0, 0, 0, 0])
+            continue
+        rows.append(
+            [
+                SHAPES.index(p.shape) + 1,
+                COLOURS.index(p.colour) + 1 if p.colour else 0,
+                COLOURS.index(p.mark) + 1 if p.mark else 0,
+                VIEWS.index(p.view) + 1 if p.view else 0,
+            ]
+        )
+    return torch.tensor(rows, dtype=torch.long)
+
+
+def camera_features(azimuth_deg: torch.Tensor, elevation_deg: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+    """Continuous camera condition [B, 6]: sin/cos azimuth, sin/cos elevation, normalised distance, present=1."""
+    az, el = torch.deg2rad(azimuth_deg), torch.deg2rad(elevation_deg)
+    return torch.stack(
+        [torch.sin(az), torch.cos(az), torch.sin(el), torch.cos(el), (distance - 2.3) / 0.3, torch.ones_like(az)], dim=-1
+    ).float()
+
+
+class ToyTextEncoder(nn.Module):
+    """Encodes slot indices [B, 4] into token embeddings [B, 4, TEXT_DIM] (the 'text' of cross-attention)."""
+
+    def __init__(self, dim: int = TEXT_DIM):
+        super().__init__()
+        self.shape = nn.Embedding(len(SHAPES) + 1, dim)
+        self.colour = nn.Embedding(len(COLOURS) + 1, dim)
+        self.mark = nn.Embedding(len(COLOURS) + 1, dim)
+        self.view = nn.Embedding(len(VIEWS) + 1, dim)
+        self.slot = nn.Parameter(torch.randn(NUM_TOKENS, dim) * 0.02)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:  # [B, 4] -> [B, 4, D]
+        e = torch.stack(
+            [self.shape(tokens[:, 0]), self.colour(tokens[:, 1]), self.mark(tokens[:, 2]), self.view(tokens[:, 3])], dim=1
+        )
+        return self.norm(e + self.slot)
+
+
+class ToyDiffusionModel(nn.Module):
+    """Text encoder + UNet: predicts the noise ε̂(x_t, t, text, camera)."""
+
+    def __init__(self):
+        super().__init__()
+        from diffusers import UNet2DConditionModel
+
+        self.text_encoder = ToyTextEncoder()
+        self.unet = UNet2DConditionModel(**UNET_CONFIG)
+
+    def forward(self, x_t: torch.Tensor, t: torch.Tensor, tokens: torch.Tensor, camera: torch.Tensor) -> torch.Tensor:
+        """x_t [B, 3, H, W] in model space ([-1, 1] images noised), t [B] int, tokens [B, 4], camera [B, 6] → ε̂ [B, 3, H, W]."""
+        text = self.text_encoder(tokens)
+        return self.unet(x_t, t, encoder_hidden_states=text, class_labels=camera).sample
+
+
+def make_scheduler():
+    from diffusers import DDPMScheduler
+
+    return DDPMScheduler(**SCHEDULER_CONFIG)
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def cosine_alphas_cumprod(num_steps: int = 1000) -> torch.Tensor:
+    """ᾱ_t of the scheduler (read from diffusers so training, sampling and SDS agree)."""
+    return make_scheduler().alphas_cumprod.float()
+
+
