@@ -351,6 +351,10 @@ def apply_overrides(cfg: RunConfig, overrides: list[str]) -> RunConfig:
     valid = list(fields_)
     for item in overrides:
         key, value = parse_override(item)
+        sections = {k.split(".")[0] for k in fields_ if "." in k}
+        if key in sections:
+            first = next(k for k in fields_ if k.startswith(key + "."))
+            raise UserError(f"--set: '{key}' is a section; set one of its keys, e.g. --set {first}=...")
         if key not in fields_:
             raise UserError(f"--set: unknown config key '{key}' (did you mean '{nearest_key(key, valid)}'?)")
         tp = fields_[key][0]

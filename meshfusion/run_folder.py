@@ -163,13 +163,22 @@ def check_out_dir(out: Path) -> None:
         probe = probe.parent
     if probe.exists() and not probe.is_dir():
         raise UserError(f"--out {out}: {probe} is a file, not a folder")
-    # os.access says yes to root on most paths; a real probe file (removed at once) does not lie.
+    if not is_writable_dir(probe):
+        raise UserError(f"--out {out}: cannot write in {probe} (permission denied or read-only)")
+
+
+def is_writable_dir(path: Path) -> bool:
+    """Writable as far as the OS and the folder's own permission bits say, without writing a byte.
+
+    Root passes ``os.access`` almost everywhere, so a folder whose mode grants nobody write access
+    (``chmod a-w``, or /proc) counts as unwritable for root too: it says the owner wants it left alone.
+    """
     try:
-        fd, tmp = tempfile.mkstemp(dir=probe, prefix=".meshfusion-write-test-")
-    except OSError as e:
-        raise UserError(f"--out {out}: cannot write in {probe} ({e.strerror})") from None
-    os.close(fd)
-    os.unlink(tmp)
+        st = os.stat(path)
+        readonly_fs = bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK | os.X_OK) and bool(st.st_mode & 0o222) and not readonly_fs
 
 
 def remove_run_files(run_dir: Path) -> None:

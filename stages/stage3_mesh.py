@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from meshfusion.runner import StageContext
@@ -51,9 +52,9 @@ class MeshCleanupStage:
         if self.mesh is None:
             return {}, {"done": False}
         tensors = {
-            "vertices": torch.as_tensor(self.mesh.vertices, dtype=torch.float64),  # [V, 3]
-            "faces": torch.as_tensor(self.mesh.faces, dtype=torch.int64),  # [F, 3]
-            "vertex_colors": torch.as_tensor(self.mesh.visual.vertex_colors, dtype=torch.uint8),  # [V, 4]
+            "vertices": torch.tensor(np.array(self.mesh.vertices), dtype=torch.float64),  # [V, 3]
+            "faces": torch.tensor(np.array(self.mesh.faces), dtype=torch.int64),  # [F, 3]
+            "vertex_colors": torch.tensor(np.array(self.mesh.visual.vertex_colors), dtype=torch.uint8),  # [V, 4]
         }
         return tensors, {"done": True, "report": self.report}
 
