@@ -1,0 +1,332 @@
+"""Volume rendering of a VoxelField (NeRF quadrature, DreamFusion shading) and its regularisers.
+
+One render:
+1. rays from ``Cameras.rays(size)``; ray–box intersection with the field's cube; rays
+   that miss it cost nothing;
+2. ``n_samples`` stratified samples in [t_near, t_far] per ray, each representing its bin
+   of width δ = (t_far − t_near) / n_samples (jitter from the passed generator, bin
+   centres without one, so a render is deterministic);
+3. samples in empty occupancy cells are skipped (σ = 0, never interpolated);
+4. early ray termination: while training, a no-grad pass finds where the transmittance
+   falls below ``early_stop`` and the samples behind that point are dropped from the
+   differentiable pass (they hold at most ``early_stop`` of the pixel);
+5. weights w_i = T_i − T_{i+1}, T_i = exp(−Σ_{j<i} σ_j δ) (NeRF eq. 3, written as a
+   difference of transmittances so that Σ w = 1 − T_end ≤ 1 holds in floating point);
+6. albedo and normals are interpolated only at samples with weight > ``min_weight``.
+
+Normals: n = −∇σ/‖∇σ‖ (DreamFusion §3.2) with ∇ by central differences on the density
+grid, trilinearly interpolated (``VoxelField.density_gradient_grid``). Why not autograd
+of the interpolant: the gradient of a trilinear function is discontinuous across cell
+faces (blocky normals) and needs a second backward through grid_sample; the difference
+grid costs O(R³) once per render and its interpolation is smooth, and gradient still
+flows to the density through it (the shading is a geometry cue, as in DreamFusion).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, TypedDict
+
+import torch
+
+from meshfusion.cameras import Cameras
+from meshfusion.fields.voxel_field import VoxelField, total_variation
+
+Shading = Literal["albedo", "lambertian", "textureless"]
+SHADINGS: tuple[str, ...] = ("albedo", "lambertian", "textureless")
+
+# toyworld.md shading: albedo * (AMBIENT + DIFFUSE * max(0, n·l)).
+AMBIENT = 0.35
+DIFFUSE = 0.65
+
+
+class RenderOutput(TypedDict, total=False):
+    image: torch.Tensor  # [B, H, W, 3] in [0, 1], background composited
+    alpha: torch.Tensor  # [B, H, W] accumulated opacity Σ w
+    depth: torch.Tensor  # [B, H, W] expected depth Σ w t / Σ w along the ray (0 where empty)
+    sample_weights: torch.Tensor  # [K] weights of the shaded samples
+    sample_normals: torch.Tensor  # [K, 3] outward unit normals there (when computed)
+    sample_cos: torch.Tensor  # [K] n·d there (when normals are computed)
+    sample_dirs: torch.Tensor  # [K, 3] unit ray directions there
+    sample_pixel: torch.Tensor  # [K] flat pixel index (b·H·W + row·W + col) of each shaded sample
+    n_pixels: int
+    samples_total: int  # pixels × n_samples
+    samples_in_box: int  # samples inside the field's cube
+    samples_evaluated: int  # density interpolations in the differentiable pass
+    samples_shaded: int  # albedo / normal interpolations
+    skipped_fraction: float  # 1 − samples_evaluated / samples_total
+
+
+def ray_box_intersect(
+    origins: torch.Tensor, dirs: torch.Tensor, bound: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Slab test against [-bound, bound]^3: (t_near [N], t_far [N], hit [N] bool).
+
+    origins, dirs: [N, 3]. t_near is clamped at 0 (a ray starting inside starts at its origin).
+    """
+    d = torch.where(dirs.abs() < 1e-9, torch.full_like(dirs, 1e-9) * torch.where(dirs < 0, -1.0, 1.0), dirs)
+    inv = 1.0 / d  # [N, 3]
+    t0 = (-bound - origins) * inv
+    t1 = (bound - origins) * inv
+    t_near = torch.minimum(t0, t1).amax(dim=-1).clamp_min(0.0)  # [N]
+    t_far = torch.maximum(t0, t1).amin(dim=-1)  # [N]
+    return t_near, t_far, t_far > t_near
+
+
+def stratified_samples(
+    t_near: torch.Tensor, t_far: torch.Tensor, n_samples: int, generator: torch.Generator | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stratified sample distances (NeRF eq. 2): (t [N, S], δ [N]).
+
+    Sample i lies uniformly in bin [t_near + iδ, t_near + (i+1)δ), δ = (t_far − t_near)/S;
+    without a generator, at the bin centre.
+    """
+    n = t_near.shape[0]
+    delta = (t_far - t_near) / n_samples  # [N]
+    if generator is None:
+        u = torch.full((n, n_samples), 0.5, device=t_near.device)
+    else:
+        u = torch.rand(n, n_samples, generator=generator, device=generator.device).to(t_near.device)
+    i = torch.arange(n_samples, device=t_near.device, dtype=t_near.dtype)
+    t = t_near[:, None] + (i[None, :] + u) * delta[:, None]  # [N, S]
+    return t, delta
+
+
+def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """Compositing weights w_i = T_i − T_{i+1} = T_i (1 − exp(−σ_i δ_i)) (NeRF eq. 3), [N, S].
+
+    sigma: [N, S] >= 0; delta: [N] (one bin width per ray) or [N, S].
+    """
+    tau = sigma * (delta[:, None] if delta.dim() == 1 else delta)  # [N, S] optical depth per sample
+    t_incl = torch.exp(-torch.cumsum(tau, dim=1))  # [N, S] transmittance after sample i
+    t_excl = torch.cat([torch.ones_like(t_incl[:, :1]), t_incl[:, :-1]], dim=1)  # [N, S] before sample i
+    return t_excl - t_incl
+
+
+def render_rays(
+    field: VoxelField,
+    origins: torch.Tensor,
+    dirs: torch.Tensor,
+    n_samples: int = 64,
+    generator: torch.Generator | None = None,
+    shading: Shading = "albedo",
+    light_dirs: torch.Tensor | None = None,
+    with_normals: bool | None = None,
+    skip_empty: bool = True,
+    early_stop: float = 1e-4,
+    min_weight: float = 1e-5,
+) -> dict:
+    """Render N rays: colour [N, 3] (no background), alpha [N], depth [N] plus per-sample data.
+
+    origins, dirs: [N, 3] world, dirs unit length. light_dirs: [N, 3] unit vectors towards the
+    light (lambertian / textureless; default: towards the ray origin). with_normals: also
+    interpolate normals in "albedo" mode (the orientation loss needs them; default: only
+    when the shading does). early_stop: transmittance below which the remaining samples are
+    dropped from the differentiable pass (0 disables; only used when gradients are on).
+    min_weight: samples with a smaller weight are not shaded.
+    """
+    if shading not in SHADINGS:
+        raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
+    need_normals = shading != "albedo" if with_normals is None else (with_normals or shading != "albedo")
+    device = field.density.device
+    origins, dirs = origins.to(device), dirs.to(device)
+    n_rays, s = origins.shape[0], n_samples
+    bound = field.bound
+
+    t_near, t_far, hit = ray_box_intersect(origins, dirs, bound)
+    ray_idx = hit.nonzero().squeeze(1)  # [Nh] rays that cross the cube
+    nh = ray_idx.shape[0]
+    t, delta = stratified_samples(t_near[ray_idx], t_far[ray_idx], s, generator)  # [Nh, S], [Nh]
+    o_n = origins[ray_idx] / bound  # [Nh, 3] in grid_sample's [-1, 1] coordinates
+    d_n = dirs[ray_idx] / bound
+    g = torch.addcmul(o_n[:, None, :], t[..., None], d_n[:, None, :]).clamp_(-1.0, 1.0)  # [Nh, S, 3]
+    g_flat = g.view(-1, 3)  # [Nh·S, 3]
+
+    live = field.occupied_at_normalized(g) if skip_empty else torch.ones(nh, s, dtype=torch.bool, device=device)
+    grad_on = torch.is_grad_enabled() and field.density.requires_grad
+    if early_stop > 0 and grad_on:
+        # No-grad pass over the occupied samples: drop those behind the point where T < early_stop.
+        with torch.no_grad():
+            idx0 = live.view(-1).nonzero().squeeze(1)
+            sigma0 = field.activate(field.sample_normalized(field.density, g_flat.index_select(0, idx0))[0])
+            tau0 = torch.zeros(nh * s, device=device).index_put_((idx0,), sigma0).view(nh, s) * delta[:, None]
+            before = torch.cumsum(tau0, dim=1) - tau0  # [Nh, S] optical depth in front of sample i
+            live &= before < -math.log(early_stop)
+
+    idx = live.view(-1).nonzero().squeeze(1)  # [K] evaluated samples (flat index into Nh·S)
+    sigma = field.activate(field.sample_normalized(field.density, g_flat.index_select(0, idx))[0])  # [K]
+    sigma_full = torch.zeros(nh * s, device=device, dtype=sigma.dtype).index_put((idx,), sigma).view(nh, s)
+    w = composite_weights(sigma_full, delta)  # [Nh, S]
+    alpha_h = w.sum(dim=1)  # [Nh]
+    depth_h = (w * t).sum(dim=1) / alpha_h.clamp_min(1e-6)  # [Nh]
+
+    # Shade only the samples that matter. Per-sample vectors are kept channel-first ([3, K2]):
+    # reductions over a trailing dimension of 3 are several times slower on CPU.
+    w_k = w.view(-1).index_select(0, idx)  # [K]
+    keep = (w_k.detach() > min_weight).nonzero().squeeze(1)
+    sidx = idx.index_select(0, keep)  # [K2]
+    w_s = w_k.index_select(0, keep)  # [K2]
+    ray_of_s = torch.div(sidx, s, rounding_mode="floor")  # [K2] index into the Nh hit rays
+    grids = []
+    if shading != "textureless":
+        grids.append(field.albedo)
+    if need_normals:
+        grids.append(field.density_gradient_grid())
+    grid = torch.cat(grids, dim=1) if len(grids) > 1 else grids[0]
+    feats = field.sample_normalized(grid, g_flat.index_select(0, sidx))  # [C, K2]
+    out: dict = {}
+    if shading == "textureless":
+        albedo = torch.ones(3, sidx.shape[0], device=device)
+        grad = feats
+    else:
+        albedo = torch.sigmoid(feats[:3])  # [3, K2]
+        grad = feats[3:6] if need_normals else None
+    dirs_t = dirs.index_select(0, ray_idx).t().contiguous()  # [3, Nh]
+    d_s = dirs_t.index_select(1, ray_of_s)  # [3, K2]
+    if grad is not None:
+        inv_len = torch.rsqrt((grad[0] * grad[0] + grad[1] * grad[1] + grad[2] * grad[2]).clamp_min(1e-16))  # [K2]
+        normals = -grad * inv_len  # [3, K2] outward (DreamFusion §3.2)
+        out["sample_normals"] = normals.t()  # [K2, 3] view
+        out["sample_cos"] = (normals * d_s).sum(0)  # [K2] n·d
+    if shading == "albedo":
+        colour = albedo
+    else:
+        l_t = (-dirs_t if light_dirs is None else light_dirs.to(device).index_select(0, ray_idx).t())  # [3, Nh]
+        l_s = l_t.index_select(1, ray_of_s)  # [3, K2]
+        colour = albedo * (AMBIENT + DIFFUSE * (normals * l_s).sum(0).clamp_min(0.0))  # [3, K2]
+    rgb_h = torch.zeros(3, nh, device=device, dtype=colour.dtype).index_add(1, ray_of_s, colour * w_s).t()  # [Nh, 3]
+
+    def to_all(x_h: torch.Tensor) -> torch.Tensor:
+        full = torch.zeros((n_rays,) + x_h.shape[1:], device=device, dtype=x_h.dtype)
+        return full.index_put((ray_idx,), x_h)
+
+    out.update(
+        rgb=to_all(rgb_h),  # [N, 3]
+        alpha=to_all(alpha_h),  # [N]
+        depth=to_all(depth_h),  # [N]
+        sample_weights=w_s,
+        sample_dirs=d_s.t(),
+        sample_ray=ray_idx[ray_of_s],
+        samples_total=n_rays * s,
+        samples_in_box=nh * s,
+        samples_evaluated=int(idx.shape[0]),
+        samples_shaded=int(sidx.shape[0]),
+    )
+    return out
+
+
+def render(
+    field: VoxelField,
+    cameras: Cameras,
+    size: int,
+    n_samples: int = 64,
+    generator: torch.Generator | None = None,
+    shading: Shading = "albedo",
+    light_dirs: torch.Tensor | None = None,
+    background: torch.Tensor | float | None = None,
+    with_normals: bool | None = None,
+    skip_empty: bool = True,
+    early_stop: float = 1e-4,
+    min_weight: float = 1e-5,
+) -> RenderOutput:
+    """Render B square views of ``size`` pixels.
+
+    light_dirs: [B, 3] unit directions towards the light (``meshfusion.cameras.light_directions``);
+    default: towards each camera. background: a grey level per image [B] (or one float)
+    composited behind; None leaves the image premultiplied (black behind).
+    See ``render_rays`` for the other arguments.
+    """
+    origins, dirs = cameras.rays(size)  # [B, H, W, 3]
+    b = len(cameras)
+    device = field.density.device
+    light = None
+    if light_dirs is not None:
+        light = light_dirs.to(device)[:, None, :].expand(b, size * size, 3).reshape(-1, 3)
+    r = render_rays(
+        field,
+        origins.reshape(-1, 3),
+        dirs.reshape(-1, 3),
+        n_samples=n_samples,
+        generator=generator,
+        shading=shading,
+        light_dirs=light,
+        with_normals=with_normals,
+        skip_empty=skip_empty,
+        early_stop=early_stop,
+        min_weight=min_weight,
+    )
+    alpha = r["alpha"].view(b, size, size)
+    image = r["rgb"].view(b, size, size, 3)
+    if background is not None:
+        bg = torch.as_tensor(background, dtype=image.dtype, device=device).reshape(-1)
+        bg = bg.expand(b) if bg.numel() == 1 else bg
+        image = image + (1.0 - alpha)[..., None] * bg[:, None, None, None]
+    out: RenderOutput = {
+        "image": image.clamp(0.0, 1.0),
+        "alpha": alpha,
+        "depth": r["depth"].view(b, size, size),
+        "sample_weights": r["sample_weights"],
+        "sample_dirs": r["sample_dirs"],
+        "sample_pixel": r["sample_ray"],
+        "n_pixels": b * size * size,
+        "samples_total": r["samples_total"],
+        "samples_in_box": r["samples_in_box"],
+        "samples_evaluated": r["samples_evaluated"],
+        "samples_shaded": r["samples_shaded"],
+        "skipped_fraction": 1.0 - r["samples_evaluated"] / max(r["samples_total"], 1),
+    }
+    if "sample_normals" in r:
+        out["sample_normals"] = r["sample_normals"]
+        out["sample_cos"] = r["sample_cos"]
+    return out
+
+
+# ---------------------------------------------------------------------- regularisers
+
+
+def opacity_loss(alpha: torch.Tensor) -> torch.Tensor:
+    """Opacity sparsity: mean √(α² + 0.01), an L1 penalty on α made smooth at 0 (as in threestudio's DreamFusion)."""
+    return (alpha.square() + 0.01).sqrt().mean()
+
+
+def entropy_loss(alpha: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
+    """Binary entropy of the accumulated alpha, mean over pixels: pushes α towards 0 or 1."""
+    a = alpha.clamp(eps, 1.0 - eps)
+    return -(a * torch.log(a) + (1.0 - a) * torch.log1p(-a)).mean()
+
+
+def orientation_loss(out: RenderOutput, detach_weights: bool = True) -> torch.Tensor:
+    """DreamFusion's orientation loss (Ref-NeRF eq. 12): Σ_i w_i max(0, n_i · d)², mean over pixels.
+
+    d is the ray direction (camera → scene), so a normal facing the camera has n·d < 0 and
+    costs nothing; normals facing away from the camera are penalised. The weights are
+    detached by default, as threestudio's DreamFusion does, so the loss moves the normals
+    rather than hiding them by lowering the weights. Needs a render with normals
+    (``with_normals=True`` or a shaded mode).
+    """
+    if "sample_normals" not in out:
+        raise ValueError("orientation_loss needs normals: render with with_normals=True or a shaded mode")
+    w = out["sample_weights"].detach() if detach_weights else out["sample_weights"]
+    nd = out["sample_cos"].clamp_min(0.0)  # [K] n·d of each shaded sample
+    return (w * nd.square()).sum() / out["n_pixels"]
+
+
+def density_tv_loss(field: VoxelField) -> torch.Tensor:
+    """Total variation of the raw density grid (mean squared neighbour difference; DVGO, Plenoxels)."""
+    return total_variation(field.density)
+
+
+__all__ = [
+    "RenderOutput",
+    "Shading",
+    "SHADINGS",
+    "ray_box_intersect",
+    "stratified_samples",
+    "composite_weights",
+    "render_rays",
+    "render",
+    "opacity_loss",
+    "entropy_loss",
+    "orientation_loss",
+    "density_tv_loss",
+]
