@@ -1,0 +1,107 @@
+"""Typed config: defaults, presets, layering, type checks, nearest-key errors, round trip, resume whitelist."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import yaml
+
+from meshfusion.config import (
+    CONFIGS_DIR, RESUME_MAY_DIFFER, RunConfig, Stage1Config, Stage2Config, Stage3Config, apply_overrides,
+    config_diff, config_from_dict, config_to_dict, field_docs, flat_fields, load_config, resume_conflicts,
+)
+from meshfusion.errors import UserError
+
+
+def test_seed_defaults():
+    cfg = RunConfig()
+    assert (cfg.seed, cfg.device, cfg.prior) == (0, "cpu", "toy")
+    assert (cfg.stage1.steps, cfg.stage1.resolution, cfg.stage1.grid_res, cfg.stage1.views_per_step) == (1000, 32, 32, 4)
+    assert (cfg.stage1.lr, cfg.stage1.guidance_scale, cfg.stage1.t_min, cfg.stage1.t_max) == (0.03, 20.0, 0.2, 0.98)
+    assert cfg.stage1.view_prompts is True and cfg.stage1.checkpoint_every == 100
+    assert (cfg.stage2.steps, cfg.stage2.resolution, cfg.stage2.tet_grid, cfg.stage2.tet_res) == (500, 64, "regular", 48)
+    assert (cfg.stage3.max_error, cfg.stage3.max_faces, cfg.stage3.min_component_fraction) == (0.005, None, 0.02)
+
+
+@pytest.mark.parametrize("cls", [RunConfig, Stage1Config, Stage2Config, Stage3Config])
+def test_every_field_has_a_docstring(cls):
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        assert docs.get(f.name), f"{cls.__name__}.{f.name} has no docstring"
+
+
+def test_default_yaml_equals_dataclass_defaults():
+    assert load_config(None, None, []) == RunConfig()
+    assert load_config("default", None, []) == RunConfig()
+
+
+def test_presets():
+    fast, quality = load_config("fast", None, []), load_config("quality", None, [])
+    assert (fast.stage1.steps, fast.stage2.steps) == (300, 150)
+    assert quality.stage1.steps > 1000 and quality.stage2.steps > 500
+    for path in CONFIGS_DIR.glob("*.yaml"):
+        assert len(path.read_text().splitlines()) < 40, f"{path.name} should be a short override file"
+        config_from_dict(yaml.safe_load(path.read_text()) or {}, str(path))  # every preset validates
+
+
+def test_layering_order(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("stage1:\n  steps: 77\n  lr: 0.5\nseed: 4\n")
+    cfg = load_config("fast", f, ["stage1.lr=0.25"])
+    assert cfg.stage1.steps == 77  # file beats preset
+    assert cfg.stage1.lr == 0.25  # --set beats file
+    assert cfg.stage2.steps == 150  # preset beats default
+    assert cfg.seed == 4
+
+
+def test_override_value_parsing():
+    cfg = apply_overrides(RunConfig(), ["stage1.lr=1", "stage3.max_faces=5000", "stage1.view_prompts=false",
+                                        "stage2.tet_grid=adaptive", "prior=123", "device=cuda:1"])
+    assert cfg.stage1.lr == 1.0 and isinstance(cfg.stage1.lr, float)
+    assert cfg.stage3.max_faces == 5000 and cfg.stage1.view_prompts is False
+    assert cfg.stage2.tet_grid == "adaptive" and cfg.prior == "123" and cfg.device == "cuda:1"
+    assert apply_overrides(cfg, ["stage3.max_faces=null"]).stage3.max_faces is None
+    assert apply_overrides(cfg, ["stage3.max_faces=none"]).stage3.max_faces is None
+
+
+@pytest.mark.parametrize("item,needle", [
+    ("stage1.steps=1.5", "must be int"),
+    ("stage1.steps=true", "must be int"),
+    ("stage1.lr=fast", "must be float"),
+    ("stage1.steps=", "must be int"),
+    ("stage1.t_min=0.99", "t_min < stage1.t_max"),
+    ("stage3.max_faces=2", "at least 4"),
+    ("stage1.gird_res=3", "did you mean 'stage1.grid_res'"),
+    ("stage3.max_eror=1", "did you mean 'stage3.max_error'"),
+    ("sede=1", "did you mean 'seed'"),
+    ("steps", "malformed"),
+])
+def test_bad_overrides(item, needle):
+    with pytest.raises(UserError, match=None) as e:
+        apply_overrides(RunConfig(), [item])
+    assert needle in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_unknown_key_in_nested_dict_names_nearest():
+    with pytest.raises(UserError, match="unknown config key 'stage2.tet_gird'.*did you mean 'stage2.tet_grid'"):
+        config_from_dict({"stage2": {"tet_gird": "regular"}})
+    with pytest.raises(UserError, match="unknown config key 'stage4'"):
+        config_from_dict({"stage4": {}})
+
+
+def test_round_trip_and_flat_fields():
+    cfg = apply_overrides(RunConfig(), ["seed=3", "stage2.tet_grid=adaptive", "stage3.max_faces=100"])
+    assert config_from_dict(config_to_dict(cfg)) == cfg
+    keys = set(flat_fields())
+    assert {"seed", "stage1.steps", "stage2.tet_grid", "stage3.max_faces"} <= keys
+    assert RESUME_MAY_DIFFER <= keys
+
+
+def test_diff_and_resume_conflicts():
+    a = RunConfig()
+    b = apply_overrides(a, ["stage1.steps=5", "stage2.checkpoint_every=7", "stage1.lr=0.1", "seed=2"])
+    assert config_diff(a, b) == ["seed", "stage1.lr", "stage1.steps", "stage2.checkpoint_every"]
+    assert resume_conflicts(a, b) == ["seed", "stage1.lr"]
+    assert resume_conflicts(a, a) == []
