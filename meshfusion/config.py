@@ -35,26 +35,60 @@ CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 class Stage1Config:
     """Stage 1: a coarse NeRF trained by score distillation (DreamFusion, Poole et al. 2022)."""
 
-    steps: int = 1000
-    """Optimisation steps of the NeRF."""
+    steps: int = 600
+    """Optimisation steps (SDS updates)."""
     resolution: int = 32
-    """Side in pixels of the square renders fed to the prior."""
-    grid_res: int = 32
-    """Side of the density/colour voxel grid of the radiance field."""
+    """Render resolution in pixels (square); renders are resized to the prior's resolution."""
+    grid_res: int = 33
+    """Final voxel-grid vertices per axis (2^k + 1); the grid grows to it from grid_res_start."""
+    grid_res_start: int = 17
+    """Voxel-grid vertices per axis at the start (coarse-to-fine)."""
+    grow_at: float = 0.3
+    """Fraction of the steps after which the grid grows from grid_res_start to grid_res."""
+    n_samples: int = 48
+    """Samples per ray."""
     views_per_step: int = 4
-    """Camera views rendered per optimisation step (the SDS batch)."""
-    lr: float = 0.03
-    """Adam learning rate of the field."""
+    """Random cameras (renders) per SDS step."""
+    lr: float = 0.05
+    """Adam learning rate of the voxel grids (decays to lr_final_ratio · lr)."""
+    lr_final_ratio: float = 0.2
+    """The learning rate at the last step, as a fraction of lr (exponential decay)."""
     guidance_scale: float = 20.0
-    """Classifier-free guidance scale of the SDS gradient (DreamFusion uses a large one, Sec. 3)."""
+    """Classifier-free guidance scale of the SDS gradient."""
     t_min: float = 0.2
-    """Smallest diffusion time sampled for SDS, as a fraction of the schedule."""
+    """Lower end of the diffusion time range t ~ U(t_min, t_max) (fractions of the 1000 steps)."""
     t_max: float = 0.98
-    """Largest diffusion time sampled for SDS, as a fraction of the schedule."""
+    """Upper end of the time range at the start."""
+    t_max_final: float = 0.6
+    """Upper end of the time range at the last step (linear annealing from t_max)."""
+    sds_weighting: str = "sds"
+    """w(t) of the SDS gradient: sds (1 - alphas_cumprod, DreamFusion), uniform or snr."""
+    grad_clip: float = 0.0
+    """Clip each image's SDS gradient norm to this (0: no clipping)."""
     view_prompts: bool = True
-    """Append a view word (front/side/back/overhead view) to the prompt per camera (DreamFusion Sec. 3.2)."""
+    """Append the view word (front/side/back/overhead) of each camera to the prompt (DreamFusion §3.2)."""
+    camera_condition: bool = True
+    """Give the toy prior the continuous camera too (MVDream-style); text-only priors ignore it."""
+    albedo_probability: float = 0.2
+    """Probability that a step renders unshaded albedo (else shaded, see textureless_probability)."""
+    textureless_probability: float = 0.0
+    """Probability of a textureless (white, shaded) render (DreamFusion §3.2; the toy prior never saw white versions of coloured prompts)."""
+    lambda_opacity: float = 0.02
+    """Weight of the opacity sparsity loss."""
+    lambda_entropy: float = 0.05
+    """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1)."""
+    lambda_orientation: float = 0.01
+    """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
+    lambda_tv: float = 0.02
+    """Weight of the total variation of the density grid."""
+    blob_density: float = 5.0
+    """Strength of the initial centred density blob (DreamFusion appendix A.2)."""
+    blob_radius: float = 0.5
+    """Radius of the initial density blob, world units."""
+    inject_nan_at: int = -1
+    """Test hook of the stability suite: poison the density with NaN after this step (-1: never)."""
     checkpoint_every: int = 100
-    """Write a checkpoint every this many steps (and always at the end)."""
+    """Checkpoint every N steps (and at the end)."""
 
 
 @dataclass
@@ -97,6 +131,8 @@ class RunConfig:
     """Random seed; same seed and thread count give the same mesh, also across an interrupted and resumed run."""
     device: str = "cpu"
     """Torch device: "cpu" or "cuda" (or "cuda:N")."""
+    threads: int = 1
+    """CPU threads for torch (results are reproducible for a fixed thread count; at these sizes 2 threads were no faster than 1)."""
     prior: str = "toy"
     """2D diffusion prior: "toy" is the embedded toy-world prior (no downloads)."""
     stage1: Stage1Config = field(default_factory=Stage1Config)

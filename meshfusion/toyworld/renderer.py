@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from meshfusion.cameras import Cameras
-from meshfusion.errors import UserError
+from meshfusion.render.gl import create_egl_context
 from meshfusion.toyworld.shapes import shading_normals, shape_mesh
 from meshfusion.toyworld.world import ALBEDO, SHAPES
 
@@ -52,22 +52,6 @@ void main() {
     f_color = vec4(a * s, 1.0);
 }
 """
-
-
-def create_egl_context():
-    """A standalone headless OpenGL 3.3 context through EGL, with a clear error when EGL is missing."""
-    try:
-        import torch._dynamo  # noqa: F401  (loading triton's LLVM after EGL's llvmpipe segfaults; load it first)
-    except Exception:
-        pass
-    import moderngl
-
-    try:
-        return moderngl.create_standalone_context(backend="egl")
-    except Exception as e:
-        raise UserError(
-            f"cannot create a headless OpenGL (EGL) context ({e}); install the system libraries: apt-get install libegl1 libgl1"
-        ) from e
 
 
 class ToyRenderer:

@@ -120,5 +120,5 @@ def ground_truth_mesh(prompt: ToyPrompt | str, detail: int = 3):
     else:
         normals = m.vertex_normals
     albedo = prompt_albedo(prompt, m.vertices, normals)
-    m.visual.vertex_colors = np.concatenate([albedo, np.ones((len(albedo), 1))], axis=1) * 255
+    m.visual.vertex_colors = (np.concatenate([albedo, np.ones((len(albedo), 1))], axis=1) * 255).round().astype(np.uint8)
     return m

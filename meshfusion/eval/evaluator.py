@@ -1,0 +1,193 @@
+"""An independent evaluator of prompt fidelity: a small CNN trained on toy-world renders (never on prior samples).
+
+It predicts shape, body colour and mark from one 32×32 view; a multi-view judgement sums the
+log-probabilities over views. Trained with another seed than the prior and extra jitter (light,
+background, scale, blur, noise via kornia), with the held-out combinations left out, and with 25%
+textureless renders (white albedo, shaded) whose colour and mark labels are ignored, so that it also
+judges shape on textureless renders (DreamFusion's R-precision protocol).
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from meshfusion.toyworld.world import COLOURS, SHAPES, ToyPrompt
+
+EVAL_RESOLUTION = 32
+WEIGHTS = Path(__file__).parent.parent / "priors" / "weights" / "evaluator.safetensors"
+
+
+class ToyEvaluator(nn.Module):
+    """images [B, 3, 32, 32] in [0, 1] → logits for shape [B, 6], colour [B, 7], mark [B, 8] (0 = no mark)."""
+
+    def __init__(self, width: int = 32):
+        super().__init__()
+
+        def block(cin, cout):
+            return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.GroupNorm(8, cout), nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1), nn.GroupNorm(8, cout), nn.SiLU())
+
+        self.features = nn.Sequential(
+            block(3, width), nn.MaxPool2d(2), block(width, 2 * width), nn.MaxPool2d(2), block(2 * width, 4 * width), nn.AdaptiveAvgPool2d(1), nn.Flatten()
+        )
+        self.shape_head = nn.Linear(4 * width, len(SHAPES))
+        self.colour_head = nn.Linear(4 * width, len(COLOURS))
+        self.mark_head = nn.Linear(4 * width, len(COLOURS) + 1)
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if images.shape[-1] != EVAL_RESOLUTION:
+            images = nn.functional.interpolate(images, size=(EVAL_RESOLUTION,) * 2, mode="bilinear", antialias=True, align_corners=False)
+        f = self.features(images * 2 - 1)
+        return self.shape_head(f), self.colour_head(f), self.mark_head(f)
+
+
+def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True) -> torch.Tensor:
+    """Sum over views of log p(prompt | view): images [V, 3, H, W] of one object → scores [P] for each prompt."""
+    with torch.no_grad():
+        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images))  # [6], [7], [8]
+    scores = []
+    for p in prompts:
+        v = s[SHAPES.index(p.shape)]
+        if use_colour:
+            if p.colour:
+                v = v + c[COLOURS.index(p.colour)]
+            v = v + m[COLOURS.index(p.mark) + 1 if p.mark else 0]
+        scores.append(v)
+    return torch.stack(scores)
+
+
+def judge(model: ToyEvaluator, images: torch.Tensor) -> dict:
+    """The evaluator's verdict on views [V, 3, H, W] of one object: shape, colour, mark (or None)."""
+    with torch.no_grad():
+        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images))
+    mk = int(m.argmax())
+    return {"shape": SHAPES[int(s.argmax())], "colour": COLOURS[int(c.argmax())], "mark": COLOURS[mk - 1] if mk else None}
+
+
+def load_evaluator(path: Path | None = None) -> ToyEvaluator:
+    from meshfusion.checkpoint import CheckpointError, load_checkpoint, load_state_strict
+    from meshfusion.errors import UserError
+
+    path = Path(path or WEIGHTS)
+    if not path.exists():
+        raise UserError(f"the evaluator's weights are missing ({path}); train them: python -m meshfusion.eval.evaluator --out {path}")
+    try:
+        tensors, _ = load_checkpoint(path)
+    except CheckpointError as e:
+        raise UserError(f"the evaluator's weights are corrupt ({e})") from e
+    model = ToyEvaluator()
+    load_state_strict(model, tensors, "evaluator")
+    return model.eval().requires_grad_(False)
+
+
+def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25):
+    """Renders with extra jitter: wider light cone, wider background, slight scale (distance) changes."""
+    from meshfusion.cameras import Cameras, light_directions, sample_cameras
+
+    b = len(objs)
+    cams = sample_cameras(b, gen, distance_range=(1.8, 2.9))
+    lights = light_directions(cams, gen, max_angle_deg=70.0).numpy()
+    bgs = (0.15 + 0.9 * torch.rand(b, generator=gen)).clamp(0, 1).numpy()
+    tex = [rng.random() < textureless_p for _ in range(b)]
+    items = [(o.shape, o.colour, o.mark) for o in objs]
+    imgs = np.empty((b, EVAL_RESOLUTION, EVAL_RESOLUTION, 4), dtype=np.float32)
+    for flag in (False, True):
+        idx = [i for i in range(b) if tex[i] == flag]
+        if idx:
+            sub = Cameras(cams.azimuth_deg[idx], cams.elevation_deg[idx], cams.distance[idx])
+            imgs[idx] = renderer.render([items[i] for i in idx], sub, lights[idx], bgs[idx], textureless=flag)
+    x = torch.from_numpy(imgs[..., :3]).permute(0, 3, 1, 2).contiguous()
+    return x, torch.tensor(tex)
+
+
+def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Blur, noise and slight brightness changes: generated meshes render softer and noisier than the ground truth."""
+    import kornia
+
+    b = x.shape[0]
+    sigma = 0.1 + 1.2 * torch.rand(b, generator=gen)
+    blurred = kornia.filters.gaussian_blur2d(x, (5, 5), torch.stack([sigma, sigma], dim=1))
+    x = torch.where((torch.rand(b, 1, 1, 1, generator=gen) < 0.5), blurred, x)
+    x = x * (0.85 + 0.3 * torch.rand(b, 1, 1, 1, generator=gen))
+    x = x + 0.04 * torch.rand(b, 1, 1, 1, generator=gen) * torch.randn(x.shape, generator=gen)
+    return x.clamp(0, 1)
+
+
+def train_evaluator(out: Path, steps: int = 2500, batch: int = 96, seed: int = 1234) -> dict:
+    """Train the evaluator; returns its held-out accuracy (fresh renders of a seed never used in training)."""
+    from meshfusion.checkpoint import atomic_write_text, save_checkpoint
+    from meshfusion.toyworld.dataset import sample_objects
+    from meshfusion.toyworld.renderer import ToyRenderer
+
+    torch.manual_seed(seed)
+    rng = random.Random(seed)
+    gen = torch.Generator().manual_seed(seed)
+    renderer = ToyRenderer(size=EVAL_RESOLUTION, max_batch=batch)
+    model = ToyEvaluator()
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=2e-3, total_steps=steps, pct_start=0.1)
+    ce = nn.CrossEntropyLoss(reduction="none")
+    t0 = time.time()
+    for step in range(steps):
+        objs = sample_objects(batch, rng, mark_probability=0.5)
+        x, tex = _jittered_batch(renderer, objs, gen, rng)
+        x = _augment(x, gen)
+        ys = torch.tensor([SHAPES.index(o.shape) for o in objs])
+        yc = torch.tensor([COLOURS.index(o.colour) for o in objs])
+        ym = torch.tensor([COLOURS.index(o.mark) + 1 if o.mark else 0 for o in objs])
+        ls, lc, lm = model(x)
+        keep = (~tex).float()
+        loss = ce(ls, ys).mean() + (keep * (ce(lc, yc) + ce(lm, ym))).sum() / keep.sum().clamp_min(1)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % 100 == 0:
+            print(f"evaluator step {step} loss {loss.item():.4f} {time.time() - t0:.0f}s", flush=True)
+    model.eval()
+    acc = evaluator_accuracy(model, renderer, seed=seed + 999)
+    acc["train_steps"], acc["train_seconds"] = steps, round(time.time() - t0, 1)
+    save_checkpoint(out, dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
+    atomic_write_text(Path(out).with_suffix(".json"), json.dumps(acc, indent=2) + "\n")
+    return acc
+
+
+def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000) -> dict:
+    """Accuracy on fresh jittered renders (plain and textureless) from an unseen seed; held-out combinations included."""
+    from meshfusion.toyworld.world import plain_prompts, marked_prompts
+
+    rng = random.Random(seed)
+    gen = torch.Generator().manual_seed(seed)
+    everything = plain_prompts() + marked_prompts()
+    objs = [rng.choice(everything) for _ in range(n)]
+    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0}
+    with torch.no_grad():
+        for i in range(0, n, 100):
+            chunk = objs[i : i + 100]
+            x, tex = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25)
+            ls, lc, lm = model(x)
+            for k, o in enumerate(chunk):
+                correct["shape"] += int(ls[k].argmax()) == SHAPES.index(o.shape)
+                if not tex[k]:
+                    correct["coloured"] += 1
+                    correct["colour"] += int(lc[k].argmax()) == COLOURS.index(o.colour)
+                    correct["mark"] += int(lm[k].argmax()) == (COLOURS.index(o.mark) + 1 if o.mark else 0)
+    nc = max(correct["coloured"], 1)
+    return {"shape_acc": correct["shape"] / n, "colour_acc": correct["colour"] / nc, "mark_acc_single_view": correct["mark"] / nc, "renders": n, "seed": seed}
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(description="train the toy-world evaluator")
+    ap.add_argument("--out", type=Path, default=WEIGHTS)
+    ap.add_argument("--steps", type=int, default=2500)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    print(json.dumps(train_evaluator(args.out, steps=args.steps), indent=2))

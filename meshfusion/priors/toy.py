@@ -1,0 +1,105 @@
+"""The embedded toy prior: weights shipped in the package, SDS over the toy vocabulary and the camera."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from meshfusion.cameras import Cameras
+from meshfusion.errors import UserError
+from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sds_weight
+from meshfusion.priors.toy_model import RESOLUTION, ToyDiffusionModel, camera_features, make_scheduler, prompt_tokens
+from meshfusion.prompt import parse_toy_prompt, view_prompt
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+DEFAULT_WEIGHTS = WEIGHTS_DIR / "toy_prior.safetensors"
+
+
+def toy_weights_path() -> Path:
+    """The shipped weights, or MESHFUSION_TOY_PRIOR if set (to try a freshly trained prior)."""
+    return Path(os.environ.get("MESHFUSION_TOY_PRIOR", DEFAULT_WEIGHTS))
+
+
+def load_toy_model(path: Path | None = None) -> ToyDiffusionModel:
+    """Load the toy prior's weights; a missing or corrupt file is a UserError saying what to do."""
+    from meshfusion.checkpoint import CheckpointError, load_checkpoint, load_state_strict
+
+    path = Path(path) if path is not None else toy_weights_path()
+    if not path.exists():
+        raise UserError(f"the toy prior's weights are missing ({path}); reinstall meshfusion or train them: meshfusion prior train --out DIR")
+    try:
+        tensors, meta = load_checkpoint(path)
+        model = ToyDiffusionModel()
+        load_state_strict(model, tensors, f"toy prior {path}")
+    except CheckpointError as e:
+        raise UserError(f"the toy prior's weights are corrupt ({e}); reinstall meshfusion or retrain them") from e
+    model.eval().requires_grad_(False)
+    return model
+
+
+class ToyPrior(Prior):
+    """SDS under the embedded toy prior. ``use_camera`` feeds the continuous camera (MVDream-style)."""
+
+    name = "toy"
+    resolution = RESOLUTION
+
+    def __init__(self, device: str = "cpu", weights: Path | None = None, use_camera: bool = True):
+        self.device = torch.device(device)
+        self.model = load_toy_model(weights).to(self.device)
+        self.alphas_cumprod = make_scheduler().alphas_cumprod.float().to(self.device)  # [1000]
+        self.uses_camera = use_camera
+
+    def validate(self, prompt: str) -> None:
+        parse_toy_prompt(prompt)
+
+    def condition(self, prompt: str, cameras: Cameras, view_prompts: bool = True) -> Conditioning:
+        base = parse_toy_prompt(prompt).without_view()
+        prompts = [
+            view_prompt(base, float(a), float(e)) if view_prompts else base
+            for a, e in zip(cameras.azimuth_deg, cameras.elevation_deg)
+        ]
+        tokens = prompt_tokens(prompts).to(self.device)
+        if self.uses_camera:
+            cam = camera_features(cameras.azimuth_deg, cameras.elevation_deg, cameras.distance).to(self.device)
+        else:
+            cam = torch.zeros(len(cameras), 6, device=self.device)
+        return Conditioning(data=(tokens, cam), prompts=[p.caption() for p in prompts])
+
+    def sds(
+        self,
+        images: torch.Tensor,
+        cond: Conditioning,
+        t_range: tuple[float, float] = (0.2, 0.98),
+        guidance_scale: float = 20.0,
+        weighting: str = "sds",
+        grad_clip: float | None = None,
+        generator: torch.Generator | None = None,
+    ) -> SDSOutput:
+        check_images(images)
+        b = images.shape[0]
+        if images.shape[-1] != self.resolution or images.shape[-2] != self.resolution:
+            images = F.interpolate(images, size=(self.resolution,) * 2, mode="bilinear", align_corners=False, antialias=True)
+        x = images * 2 - 1  # [B, 3, H, W] model space
+        tokens, cam = cond.data
+        lo, hi = int(t_range[0] * 1000), int(t_range[1] * 1000)
+        t = torch.randint(lo, max(hi, lo + 1), (b,), generator=generator).to(self.device)
+        noise = torch.randn(x.shape, generator=generator).to(self.device)
+        a = self.alphas_cumprod[t].view(-1, 1, 1, 1)
+        with torch.no_grad():
+            x_t = a.sqrt() * x.detach() + (1 - a).sqrt() * noise
+            eps = self.model(torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([tokens, torch.zeros_like(tokens)]), torch.cat([cam, cam]))
+            eps_c, eps_u = eps.chunk(2)
+            eps_hat = eps_u + guidance_scale * (eps_c - eps_u)
+            grad = sds_weight(a, weighting) * (eps_hat - noise)  # [B, 3, H, W]
+            norms = grad.flatten(1).norm(dim=1)
+            if grad_clip is not None:
+                grad = grad * (grad_clip / norms.clamp_min(grad_clip)).view(-1, 1, 1, 1)
+                norms = norms.clamp_max(grad_clip)
+            grad = torch.nan_to_num(grad)
+        # d/dx of 0.5 ||x − (x − g)||² is g: the SDS gradient without the UNet Jacobian.
+        target = (x - grad).detach()
+        loss = 0.5 * F.mse_loss(x, target, reduction="sum") / b
+        return SDSOutput(loss=loss, t=t, grad_norm=norms)
