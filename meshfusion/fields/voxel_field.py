@@ -56,9 +56,10 @@ class VoxelFieldConfig:
     """σ = exp(raw + shift) (Adam steps change σ by a fixed ratio) or softplus(raw + shift)."""
     density_shift: float = 0.0
     """Added to the interpolated raw density before the activation."""
-    blob_density: float = 5.0
-    """DreamFusion's initial density blob: raw += blob_density · (1 − ‖x‖ / blob_radius) (0 = none)."""
-    blob_radius: float = 0.5
+    blob_density: float = 10.0
+    """DreamFusion's initial density blob: raw += blob_density · (1 − ‖x‖ / blob_radius) (0 = none).
+    With exp and the defaults: σ = e^10 at the centre, the rendered edge near ‖x‖ = 0.4, σ = 1 at 0.6."""
+    blob_radius: float = 0.6
     """Radius scale of the initial blob, world units."""
     occupancy_threshold: float = 0.02
     """Cells whose largest density σ is below this are empty and their samples are skipped.
@@ -74,10 +75,26 @@ def _inverse_activation(sigma: torch.Tensor, activation: DensityActivation) -> t
     return sigma + torch.log(-torch.expm1(-sigma))
 
 
+class _TruncExp(torch.autograd.Function):
+    """exp(min(x, EXP_MAX)) whose gradient is exp(min(x, EXP_MAX)) everywhere (never 0), so a
+    saturated voxel can still be pulled down (stable-dreamfusion's trunc_exp, made finite forward too)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        y = torch.exp(x.clamp(max=EXP_MAX))
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        (y,) = ctx.saved_tensors
+        return grad * y
+
+
 def density_activation(raw: torch.Tensor, activation: DensityActivation) -> torch.Tensor:
-    """σ from raw (already shifted) densities: exp (clamped at EXP_MAX) or softplus."""
+    """σ from raw (already shifted) densities: exp (saturating at exp(EXP_MAX)) or softplus."""
     if activation == "exp":
-        return torch.exp(raw.clamp(max=EXP_MAX))
+        return _TruncExp.apply(raw)
     return F.softplus(raw)
 
 
@@ -211,12 +228,18 @@ class VoxelField(torch.nn.Module):
         if step % every == 0:
             self.update_occupancy()
 
+    def occupied_cells(self, u: torch.Tensor) -> torch.Tensor:
+        """Occupancy at points u [K, 3] in cell units ((x/bound + 1)·(R−1)/2, in [0, R−1]) -> bool [K]."""
+        n = self.resolution - 1
+        cell = u.clamp(0.0, n - 1e-3).floor_()  # [K, 3] (x, y, z) cell indices
+        # Flat index z·n² + y·n + x as one mat-vec (exact in float32 up to 2^24 cells).
+        strides = torch.tensor([1.0, float(n), float(n * n)], device=u.device, dtype=u.dtype)
+        return self.occupancy.view(-1)[(cell @ strides).long()]
+
     def occupied_at_normalized(self, g: torch.Tensor) -> torch.Tensor:
         """Occupancy of the cells holding points g [..., 3] (world / bound, in [-1, 1]) -> bool [...]."""
-        n = self.resolution - 1
-        idx = ((g + 1.0) * (0.5 * n)).long().clamp_(0, n - 1)  # [..., 3] (x, y, z) cell indices
-        flat = (idx[..., 2] * n + idx[..., 1]) * n + idx[..., 0]
-        return self.occupancy.view(-1)[flat]
+        u = (g.reshape(-1, 3) + 1.0) * (0.5 * (self.resolution - 1))
+        return self.occupied_cells(u).view(g.shape[:-1])
 
     # ------------------------------------------------------------------ growing
     @torch.no_grad()

@@ -103,6 +103,31 @@ def composite_weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
     return t_excl - t_incl
 
 
+def _optical_depth_before(tau: torch.Tensor, idx: torch.Tensor, ray: torch.Tensor, n_rays: int, n_samples: int) -> torch.Tensor:
+    """Σ_{j<i} τ_j along each ray for packed samples (τ [K], flat index idx [K] into
+    n_rays·n_samples, ray = idx // n_samples, sorted). Dense per-ray cumsum when most samples
+    are present, a packed segment sum when few are (whichever touches less memory)."""
+    if idx.shape[0] > 0.2 * n_rays * n_samples:
+        full = torch.zeros(n_rays * n_samples, device=tau.device, dtype=tau.dtype).index_put((idx,), tau)
+        return torch.cumsum(full.view(n_rays, n_samples), dim=1).view(-1).index_select(0, idx) - tau
+    return _segment_cumsum(tau, ray, exclusive=True)
+
+
+def _segment_cumsum(x: torch.Tensor, segment: torch.Tensor, exclusive: bool = False) -> torch.Tensor:
+    """Cumulative sum of x [K] restarted at every new value of the sorted ``segment`` [K].
+
+    Summed in float64: one global cumsum minus each segment's starting value, which in
+    float32 would lose the small optical depths of late rays against the large total.
+    """
+    c = torch.cumsum(x.double(), dim=0)
+    c_excl = c - x.double()
+    first = torch.ones_like(segment, dtype=torch.bool)
+    first[1:] = segment[1:] != segment[:-1]
+    seg_id = torch.cumsum(first, dim=0) - 1
+    base = c_excl[first].index_select(0, seg_id)
+    return ((c_excl if exclusive else c) - base).to(x.dtype)
+
+
 def render_rays(
     field: VoxelField,
     origins: torch.Tensor,
@@ -137,43 +162,52 @@ def render_rays(
     ray_idx = hit.nonzero().squeeze(1)  # [Nh] rays that cross the cube
     nh = ray_idx.shape[0]
     t, delta = stratified_samples(t_near[ray_idx], t_far[ray_idx], s, generator)  # [Nh, S], [Nh]
-    o_n = origins[ray_idx] / bound  # [Nh, 3] in grid_sample's [-1, 1] coordinates
-    d_n = dirs[ray_idx] / bound
-    g = torch.addcmul(o_n[:, None, :], t[..., None], d_n[:, None, :]).clamp_(-1.0, 1.0)  # [Nh, S, 3]
-    g_flat = g.view(-1, 3)  # [Nh·S, 3]
+    # Sample positions in cell units u ∈ [0, n]^3 (n = R − 1 cells per axis): the occupancy
+    # lookup is a floor, and grid_sample's coordinate is 2u/n − 1.
+    n = field.resolution - 1
+    to_cell = 0.5 * n / bound
+    o_c = (origins.index_select(0, ray_idx) + bound) * to_cell  # [Nh, 3]
+    d_c = dirs.index_select(0, ray_idx) * to_cell
+    u = torch.addcmul(o_c[:, None, :], t[..., None], d_c[:, None, :]).view(-1, 3)  # [Nh·S, 3]
 
-    live = field.occupied_at_normalized(g) if skip_empty else torch.ones(nh, s, dtype=torch.bool, device=device)
+    # Everything below is packed: one entry per sample that is evaluated, ordered by ray.
+    if skip_empty:
+        idx = field.occupied_cells(u).nonzero().squeeze(1)  # [K0] flat index into Nh·S
+    else:
+        idx = torch.arange(nh * s, device=device)
+    g = u.index_select(0, idx).mul_(2.0 / n).sub_(1.0)  # [K0, 3] grid_sample coordinates
     grad_on = torch.is_grad_enabled() and field.density.requires_grad
-    if early_stop > 0 and grad_on:
-        # No-grad pass over the occupied samples: drop those behind the point where T < early_stop.
+    if early_stop > 0 and grad_on and idx.numel() > 0:
+        # No-grad pass: drop the samples behind the point where the transmittance < early_stop.
         with torch.no_grad():
-            idx0 = live.view(-1).nonzero().squeeze(1)
-            sigma0 = field.activate(field.sample_normalized(field.density, g_flat.index_select(0, idx0))[0])
-            tau0 = torch.zeros(nh * s, device=device).index_put_((idx0,), sigma0).view(nh, s) * delta[:, None]
-            before = torch.cumsum(tau0, dim=1) - tau0  # [Nh, S] optical depth in front of sample i
-            live &= before < -math.log(early_stop)
+            ray0 = torch.div(idx, s, rounding_mode="floor")
+            tau0 = field.activate(field.sample_normalized(field.density, g)[0]) * delta.index_select(0, ray0)
+            before0 = _optical_depth_before(tau0, idx, ray0, nh, s)
+            alive = (before0 < -math.log(early_stop)).nonzero().squeeze(1)
+            idx, g = idx.index_select(0, alive), g.index_select(0, alive)
 
-    idx = live.view(-1).nonzero().squeeze(1)  # [K] evaluated samples (flat index into Nh·S)
-    sigma = field.activate(field.sample_normalized(field.density, g_flat.index_select(0, idx))[0])  # [K]
-    sigma_full = torch.zeros(nh * s, device=device, dtype=sigma.dtype).index_put((idx,), sigma).view(nh, s)
-    w = composite_weights(sigma_full, delta)  # [Nh, S]
-    alpha_h = w.sum(dim=1)  # [Nh]
-    depth_h = (w * t).sum(dim=1) / alpha_h.clamp_min(1e-6)  # [Nh]
+    ray_k = torch.div(idx, s, rounding_mode="floor")  # [K] hit-ray of each sample
+    sigma = field.activate(field.sample_normalized(field.density, g)[0])  # [K]
+    tau = sigma * delta.index_select(0, ray_k)  # [K] optical depth of each sample
+    before = _optical_depth_before(tau, idx, ray_k, nh, s)  # [K] optical depth in front of each sample
+    w_k = torch.exp(-before) - torch.exp(-(before + tau))  # [K] NeRF eq. 3 as T_i − T_{i+1}
+    alpha_h = torch.zeros(nh, device=device, dtype=w_k.dtype).index_add(0, ray_k, w_k)  # [Nh]
+    t_k = t.view(-1).index_select(0, idx)
+    depth_h = torch.zeros(nh, device=device, dtype=w_k.dtype).index_add(0, ray_k, w_k * t_k) / alpha_h.clamp_min(1e-6)
 
     # Shade only the samples that matter. Per-sample vectors are kept channel-first ([3, K2]):
     # reductions over a trailing dimension of 3 are several times slower on CPU.
-    w_k = w.view(-1).index_select(0, idx)  # [K]
     keep = (w_k.detach() > min_weight).nonzero().squeeze(1)
     sidx = idx.index_select(0, keep)  # [K2]
     w_s = w_k.index_select(0, keep)  # [K2]
-    ray_of_s = torch.div(sidx, s, rounding_mode="floor")  # [K2] index into the Nh hit rays
+    ray_of_s = ray_k.index_select(0, keep)  # [K2] index into the Nh hit rays
     grids = []
     if shading != "textureless":
         grids.append(field.albedo)
     if need_normals:
         grids.append(field.density_gradient_grid())
     grid = torch.cat(grids, dim=1) if len(grids) > 1 else grids[0]
-    feats = field.sample_normalized(grid, g_flat.index_select(0, sidx))  # [C, K2]
+    feats = field.sample_normalized(grid, g.index_select(0, keep))  # [C, K2]
     out: dict = {}
     if shading == "textureless":
         albedo = torch.ones(3, sidx.shape[0], device=device)
