@@ -1,7 +1,8 @@
-"""Priors: the Prior interface, the embedded toy prior, and (later) diffusers priors.
+"""Priors: the Prior interface, the embedded toy prior, and diffusers priors from local folders.
 
-``--prior toy`` (default) is the embedded toy prior. ``sd:DIR`` and ``if:DIR`` name local diffusers
-folders (Stable Diffusion, DeepFloyd IF).
+``--prior toy`` (default) is the embedded toy prior. ``sd:DIR`` names a local Stable Diffusion
+1.x/2.x folder as diffusers saves it, ``if:DIR`` a DeepFloyd IF stage-I folder (see
+``meshfusion.priors.diffusers_prior``; needs ``pip install meshfusion[diffusers]``).
 """
 
 from __future__ import annotations
@@ -12,24 +13,38 @@ from meshfusion.prompt import check_prompt_text
 PRIOR_NAMES_HELP = "toy (the embedded prior), sd:DIR (Stable Diffusion folder), if:DIR (DeepFloyd IF folder)"
 
 
-def validate_prompt(prior_name: str, prompt: str) -> None:
-    """Raise UserError if the prompt is empty, too long, or not representable by the named prior."""
-    check_prompt_text(prompt)
+def parse_prior_name(prior_name: str) -> tuple[str, str | None]:
+    """'toy' -> ('toy', None); 'sd:DIR' -> ('sd', 'DIR'); 'if:DIR' -> ('if', 'DIR'); else UserError."""
     if prior_name == "toy":
+        return "toy", None
+    kind, sep, folder = prior_name.partition(":")
+    if sep and kind in ("sd", "if") and folder:
+        return kind, folder
+    raise UserError(f"unknown prior '{prior_name}'; choose {PRIOR_NAMES_HELP}")
+
+
+def validate_prompt(prior_name: str, prompt: str) -> None:
+    """Raise UserError if the prompt is empty, too long, or not representable by the named prior,
+    or if the prior itself cannot be used (a missing or incomplete diffusers folder)."""
+    check_prompt_text(prompt)
+    kind, folder = parse_prior_name(prior_name)
+    if kind == "toy":
         from meshfusion.prompt import parse_toy_prompt
 
         parse_toy_prompt(prompt)
         return
-    if prior_name.startswith(("sd:", "if:")):
-        raise UserError(f"the diffusers prior '{prior_name}' is not available in this version of meshfusion; use --prior toy")
-    raise UserError(f"unknown prior '{prior_name}'; choose {PRIOR_NAMES_HELP}")
+    from meshfusion.priors import diffusers_prior
+
+    diffusers_prior.validate_folder(kind, folder)
 
 
 def load_prior(prior_name: str, device: str = "cpu", **kwargs):
-    """Load the named prior (frozen)."""
-    if prior_name == "toy":
+    """Load the named prior (frozen). Toy-only keyword arguments (use_camera) are ignored by others."""
+    kind, folder = parse_prior_name(prior_name)
+    if kind == "toy":
         from meshfusion.priors.toy import ToyPrior
 
         return ToyPrior(device=device, **kwargs)
-    validate_prompt(prior_name, "x")  # raises the same clear error for other names
-    raise UserError(f"unknown prior '{prior_name}'")
+    from meshfusion.priors import diffusers_prior
+
+    return diffusers_prior.load_diffusers_prior(kind, folder, device=device)

@@ -1,0 +1,108 @@
+"""Accuracy of a generated mesh against the toy world's ground truth.
+
+Chamfer-L1 is symmetric: the mean of the two mean point-to-surface distances (world units), on
+seeded area-weighted samples. The same definition gives cube–cylinder 0.049, cube–sphere 0.050,
+cone–pyramid 0.034 between true primitives, so a shape is also checked by the evaluator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from meshfusion.toyworld.world import ALBEDO, COLOURS, ToyPrompt
+
+
+def fscore(a, b, threshold: float, n: int = 50000, seed: int = 0) -> float:
+    """F-score at a distance threshold (Tatarchenko et al. 2019): harmonic mean of precision and recall."""
+    from meshfusion.mesh.distance import SurfaceQuery, _as_vf, sample_surface
+
+    va, fa = _as_vf(a)
+    vb, fb = _as_vf(b)
+    precision = float((SurfaceQuery(vb, fb).distances(sample_surface(va, fa, n, seed)) < threshold).mean())
+    recall = float((SurfaceQuery(va, fa).distances(sample_surface(vb, fb, n, seed + 1)) < threshold).mean())
+    return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+
+
+def genus(mesh) -> int | None:
+    """Genus of a closed mesh from its Euler characteristic (per component: 2 − 2g), None if not watertight."""
+    if not mesh.is_watertight:
+        return None
+    comps = max(1, len(mesh.split(only_watertight=False)))
+    return int(round((2 * comps - mesh.euler_number) / 2))
+
+
+def surface_colours(mesh, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Seeded samples on the mesh: points [n, 3], face normals [n, 3], colours [n, 3] in [0, 1] (vertex colours interpolated)."""
+    import trimesh
+
+    pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    vc = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64) / 255.0
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[fid], pts)
+    cols = np.einsum("nk,nkc->nc", bary, vc[mesh.faces[fid]])
+    return pts, mesh.face_normals[fid], np.clip(cols, 0, 1)
+
+
+def nearest_colour(c: np.ndarray) -> np.ndarray:
+    """Index into COLOURS of the nearest toy albedo for each colour [n, 3]."""
+    table = np.array([ALBEDO[k] for k in COLOURS])
+    return np.argmin(((c[:, None, :] - table[None]) ** 2).sum(-1), axis=1)
+
+
+def mark_placement(mesh, prompt: ToyPrompt, n: int = 20000) -> dict:
+    """Where the mark colour lies: its share of the surface on each side (front +z, back −z, left, right, top).
+
+    Janus: the mark colour covers a large share (≥ 25%) of a side other than the front.
+    """
+    pts, normals, cols = surface_colours(mesh, n)
+    is_mark = nearest_colour(cols) == COLOURS.index(prompt.mark)
+    sides = {"front": normals[:, 2] > 0.7, "back": normals[:, 2] < -0.7, "right": normals[:, 0] > 0.7,
+             "left": normals[:, 0] < -0.7, "top": normals[:, 1] > 0.7}
+    share = {k: float(is_mark[m].mean()) if m.any() else 0.0 for k, m in sides.items()}
+    others = [v for k, v in share.items() if k != "front"]
+    return {"mark_share": share, "mark_on_front": share["front"] >= 0.5, "janus": max(others) >= 0.25,
+            "mark_front_only": share["front"] >= 0.5 and max(others) < 0.25}
+
+
+def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000) -> dict:
+    """Geometry, colour, evaluator verdict (and mark placement) of a mesh for a toy prompt."""
+    from meshfusion.mesh.distance import chamfer_l1
+    from meshfusion.toyworld.shapes import ground_truth_mesh, prompt_albedo
+
+    gt = ground_truth_mesh(prompt.without_view())
+    diag = float(np.linalg.norm(gt.extents))
+    out = {"prompt": prompt.caption(), "faces": int(len(mesh.faces))}
+    if len(mesh.faces) == 0:
+        return out | {"chamfer_l1": float("inf"), "success": False}
+    out["chamfer_l1"] = chamfer_l1(mesh, gt, n=n)
+    out["fscore_1pct"] = fscore(mesh, gt, 0.01 * diag, n=n // 2)
+    out["fscore_2pct"] = fscore(mesh, gt, 0.02 * diag, n=n // 2)
+    out["genus"] = genus(mesh)
+    pts, normals, cols = surface_colours(mesh, 20000)
+    if prompt.colour:
+        # Colour error against the true albedo at the closest ground-truth point's region.
+        truth = prompt_albedo(prompt, pts, normals)
+        out["albedo_error"] = float(np.abs(cols - truth).mean())
+    if evaluator is not None:
+        out["judged"] = judge_mesh(mesh, evaluator)
+        out["shape_right"] = out["judged"]["shape"] == prompt.shape
+        out["colour_right"] = prompt.colour is None or out["judged"]["colour"] == prompt.colour
+    if prompt.mark:
+        out |= mark_placement(mesh, prompt)
+    return out
+
+
+def four_view_images(mesh, size: int = 32, textureless: bool = False):
+    """The four preview views [4, 3, size, size] as a torch tensor, the way the evaluator sees them."""
+    import torch
+
+    from meshfusion.cameras import four_views
+    from meshfusion.render.preview import mesh_colors, render_mesh
+
+    imgs = render_mesh(mesh.vertices, mesh.faces, mesh_colors(mesh), four_views(), size=size, textureless=textureless)
+    return torch.from_numpy(imgs).permute(0, 3, 1, 2).contiguous()
+
+
+def judge_mesh(mesh, evaluator) -> dict:
+    from meshfusion.eval.evaluator import judge
+
+    return judge(evaluator, four_view_images(mesh))
