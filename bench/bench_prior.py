@@ -1,0 +1,119 @@
+"""Benchmark of the embedded toy prior: sample accuracy judged by the evaluator, the view word's effect, SDS speed.
+
+    python bench/bench_prior.py [--samples 16] [--weights PATH] [--update-card]
+
+Targets (issue 4): shape and colour right ≥ 95% over 16 samples per training prompt, ≥ 80% on the
+held-out combinations; the view word visibly changes the sample; one SDS call at batch 1 with CFG
+≤ 15 ms at 32×32 and ≤ 40 ms at 64×64 on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import torch
+
+from meshfusion.eval.evaluator import load_evaluator
+from meshfusion.priors.sampling import cameras_for_prompts, ddim_sample
+from meshfusion.priors.toy import ToyPrior, load_toy_model, toy_weights_path
+from meshfusion.toyworld.world import ALBEDO, HELD_OUT, ToyPrompt, training_prompts
+
+
+def judge_batch(evaluator, images):
+    with torch.no_grad():
+        ls, lc, lm = evaluator(images)
+    return ls.argmax(-1), lc.argmax(-1), lm.argmax(-1)
+
+
+def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk=192):
+    from meshfusion.toyworld.world import COLOURS, SHAPES
+
+    rows = []
+    g = torch.Generator().manual_seed(seed)
+    flat = [p for p in prompts for _ in range(n)]
+    shape_ok = colour_ok = mark_ok = 0
+    per_prompt: dict[str, list[int]] = {}
+    for i in range(0, len(flat), chunk):
+        ps = flat[i : i + chunk]
+        ps_v, cams = cameras_for_prompts(ps, g)
+        imgs = ddim_sample(model, ps_v, cams, guidance=guidance, steps=steps, generator=g)
+        s, c, m = judge_batch(evaluator, imgs)
+        for k, p in enumerate(ps):
+            ok_s = int(s[k]) == SHAPES.index(p.shape)
+            ok_c = int(c[k]) == COLOURS.index(p.colour)
+            shape_ok += ok_s
+            colour_ok += ok_c
+            per_prompt.setdefault(p.caption(), []).append(int(ok_s and ok_c))
+            if p.mark:
+                mark_ok += int(m[k]) == COLOURS.index(p.mark) + 1
+    total = len(flat)
+    marked = sum(1 for p in flat if p.mark)
+    worst = sorted(((sum(v) / len(v), k) for k, v in per_prompt.items()))[:5]
+    return {"samples": total, "shape_acc": shape_ok / total, "colour_acc": colour_ok / total,
+            "mark_acc_single_view": mark_ok / max(marked, 1), "worst_prompts": [(k, round(a, 3)) for a, k in worst]}
+
+
+def view_word_effect(model, n=32, steps=20, guidance=3.0):
+    """Share of mark-coloured pixels in samples of 'a white cube with a red front' with the front vs the back view word."""
+    red = torch.tensor(ALBEDO["red"]).view(1, 3, 1, 1)
+    out = {}
+    for view in ("front", "back"):
+        g = torch.Generator().manual_seed(1)
+        ps, cams = cameras_for_prompts([ToyPrompt("cube", "white", "red", view)] * n, g)
+        imgs = ddim_sample(model, ps, cams, guidance=guidance, steps=steps, generator=g)
+        # a pixel is 'red' when it is within 0.15 of red albedo under some shading factor: compare chromaticity
+        chroma = imgs / imgs.sum(1, keepdim=True).clamp_min(1e-3)
+        red_c = red / red.sum()
+        out[view] = float(((chroma - red_c).abs().sum(1) < 0.15).float().mean())
+    return {"red_pixel_share_front_view": out["front"], "red_pixel_share_back_view": out["back"]}
+
+
+def sds_speed(res, reps=30):
+    prior = ToyPrior()
+    from meshfusion.cameras import sample_cameras
+
+    cams = sample_cameras(1, torch.Generator().manual_seed(0))
+    cond = prior.condition("a red cube", cams)
+    img = torch.rand(1, 3, res, res, requires_grad=True)
+    for _ in range(3):
+        prior.sds(img, cond).loss.backward()
+    t = time.perf_counter()
+    for _ in range(reps):
+        prior.sds(img, cond).loss.backward()
+    return (time.perf_counter() - t) / reps * 1000
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--samples", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=20, help="DDIM steps")
+    ap.add_argument("--guidance", type=float, default=3.0)
+    ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--update-card", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    model = load_toy_model(args.weights)
+    evaluator = load_evaluator()
+    t0 = time.time()
+    res = {
+        "training_prompts": sample_accuracy(model, evaluator, training_prompts(), args.samples, args.steps, args.guidance),
+        "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
+        "view_word": view_word_effect(model),
+        "sds_ms_batch1_cfg": {"32": round(sds_speed(32), 2), "64": round(sds_speed(64), 2)},
+        "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,
+        "bench_seconds": round(time.time() - t0, 1),
+    }
+    print(json.dumps(res, indent=2))
+    if args.update_card:
+        card_path = (args.weights or toy_weights_path()).with_suffix(".json")
+        card = json.loads(card_path.read_text())
+        card["measured_sample_accuracy"] = res
+        card_path.write_text(json.dumps(card, indent=2, sort_keys=True) + "\n")
+
+
+if __name__ == "__main__":
+    main()

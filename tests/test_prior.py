@@ -1,0 +1,100 @@
+"""The toy prior: text encoder slots, weight loading and its errors, SDS shape / finiteness / direction."""
+
+import numpy as np
+import pytest
+import torch
+
+from meshfusion.cameras import Cameras, light_directions, sample_cameras
+from meshfusion.errors import UserError
+from meshfusion.priors.base import PriorInputError
+from meshfusion.priors.toy import DEFAULT_WEIGHTS, ToyPrior, load_toy_model
+from meshfusion.priors.toy_model import ToyDiffusionModel, prompt_tokens
+from meshfusion.priors.training import export_weights
+from meshfusion.toyworld.world import ToyPrompt
+
+
+@pytest.fixture(scope="module")
+def random_weights(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("prior") / "toy_prior.safetensors"
+    export_weights(ToyDiffusionModel(), path, {"test": True})
+    return path
+
+
+def test_prompt_tokens_slots_and_unconditional():
+    t = prompt_tokens([ToyPrompt("cube", "red", "white", "front"), ToyPrompt("torus"), None])
+    assert t.tolist() == [[1, 1, 7, 1], [5, 0, 0, 0], [0, 0, 0, 0]]
+
+
+def test_loading_missing_and_corrupt_weights_is_a_clear_error(tmp_path, random_weights):
+    with pytest.raises(UserError, match="missing"):
+        load_toy_model(tmp_path / "nope.safetensors")
+    bad = tmp_path / "bad.safetensors"
+    data = bytearray(random_weights.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    with pytest.raises(UserError, match="corrupt"):
+        load_toy_model(bad)
+    truncated = tmp_path / "trunc.safetensors"
+    truncated.write_bytes(random_weights.read_bytes()[:1000])
+    with pytest.raises(UserError, match="corrupt"):
+        load_toy_model(truncated)
+
+
+def test_sds_shape_finiteness_and_gradient_only_on_images(random_weights):
+    prior = ToyPrior(weights=random_weights)
+    cams = sample_cameras(3, torch.Generator().manual_seed(0))
+    cond = prior.condition("a red cube", cams)
+    assert len(cond.prompts) == 3 and all(p.startswith("a red cube, ") for p in cond.prompts)
+    images = torch.rand(3, 3, 64, 64, requires_grad=True)
+    out = prior.sds(images, cond, generator=torch.Generator().manual_seed(0))
+    out.loss.backward()
+    assert images.grad.shape == images.shape and torch.isfinite(images.grad).all()
+    assert images.grad.abs().sum() > 0
+    assert all(p.grad is None for p in prior.model.parameters())  # the prior stays frozen
+
+
+def test_sds_clip_bounds_the_gradient_norm(random_weights):
+    prior = ToyPrior(weights=random_weights)
+    cams = sample_cameras(2, torch.Generator().manual_seed(0))
+    cond = prior.condition("a blue sphere", cams)
+    out = prior.sds(torch.rand(2, 3, 32, 32), cond, guidance_scale=50, grad_clip=0.5, generator=torch.Generator().manual_seed(1))
+    assert (out.grad_norm <= 0.5 + 1e-6).all()
+
+
+def test_view_prompts_off_gives_the_plain_prompt(random_weights):
+    prior = ToyPrior(weights=random_weights)
+    cams = Cameras.from_lists([0, 180], [0, 0], [2.3, 2.3])
+    assert prior.condition("a red cube", cams, view_prompts=False).prompts == ["a red cube", "a red cube"]
+    assert prior.condition("a red cube", cams).prompts == ["a red cube, front view", "a red cube, back view"]
+
+
+def test_nan_images_are_a_clear_error(random_weights):
+    prior = ToyPrior(weights=random_weights)
+    cams = sample_cameras(1, torch.Generator().manual_seed(0))
+    images = torch.rand(1, 3, 32, 32)
+    images[0, 0, 0, 0] = float("nan")
+    with pytest.raises(PriorInputError, match="NaN"):
+        prior.sds(images, prior.condition("a red cube", cams))
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="the shipped prior weights are not built in this checkout")
+def test_sds_points_towards_the_prompts_object():
+    """On renders of the prompt's object perturbed by noise, −SDS gradient correlates with (clean − perturbed)."""
+    from meshfusion.toyworld.renderer import ToyRenderer
+
+    torch.manual_seed(0)
+    prior = ToyPrior()
+    g = torch.Generator().manual_seed(0)
+    cams = sample_cameras(16, g)
+    clean = ToyRenderer(32, max_batch=16).render([("cube", "red", None)] * 16, cams, light_directions(cams, g).numpy(), np.full(16, 0.6))
+    clean = torch.from_numpy(clean[..., :3]).permute(0, 3, 1, 2)
+    perturbed = (clean + 0.15 * torch.randn(clean.shape, generator=g)).clamp(0, 1).requires_grad_(True)
+    cond = prior.condition("a red cube", cams)
+    total = torch.zeros_like(perturbed)
+    for _ in range(4):  # average over t and ε draws
+        perturbed.grad = None
+        prior.sds(perturbed, cond, t_range=(0.05, 0.5), guidance_scale=7.5, generator=g).loss.backward()
+        total += perturbed.grad
+    cos = torch.nn.functional.cosine_similarity((-total).flatten(1), (clean - perturbed.detach()).flatten(1), dim=1)
+    assert cos.mean() > 0.1

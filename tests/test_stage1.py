@@ -1,0 +1,71 @@
+"""Stage 1 through the real runner: run-folder contract, NaN recovery, determinism (a few dozen steps)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from meshfusion.priors.toy_model import ToyDiffusionModel
+from meshfusion.priors.training import export_weights
+
+
+@pytest.fixture(scope="module")
+def prior_env(tmp_path_factory):
+    """A prior with random weights (fast, deterministic); the shipped one is used when it exists."""
+    from meshfusion.priors.toy import DEFAULT_WEIGHTS
+
+    if DEFAULT_WEIGHTS.exists():
+        return {}
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("prior") / "toy_prior.safetensors"
+    export_weights(ToyDiffusionModel(), path, {"test": True})
+    return {"MESHFUSION_TOY_PRIOR": str(path)}
+
+
+def run(tmp_path, prior_env, *extra, out="run"):
+    from conftest import run_cli
+
+    return run_cli("run", "a red cube", "--stages", "1", "--out", out, "--set", "stage1.steps=12",
+                   "--set", "stage1.checkpoint_every=5", "--set", "stage1.grid_res_start=9", "--set", "stage1.grid_res=17",
+                   *extra, cwd=tmp_path, stages="", **prior_env)
+
+
+def test_stage1_writes_its_artifact(tmp_path, prior_env):
+    r = run(tmp_path, prior_env)
+    assert r.returncode == 0, r.stderr
+    d = tmp_path / "run"
+    for name in ("stage1/field.safetensors", "stage1/mesh.glb", "stage1/preview.png", "stage1/turntable.gif", "stage1/stats.json", "mesh.glb", "mesh.obj", "mesh.ply"):
+        assert (d / name).exists(), name
+    stats = json.loads((d / "stage1/stats.json").read_text())
+    assert stats["faces"] > 0 and 0 < stats["field_parameters_in_use"] <= stats["field_parameters"]
+    assert 0.0 <= stats["samples_skipped_mean"] < 1.0
+    record = json.loads((d / "run.json").read_text())
+    assert record["stages"]["stage1"]["status"] == "done"
+
+    from meshfusion.fields.artifact import load_field
+
+    field, meta = load_field(d / "stage1/field.safetensors")
+    assert field.resolution == 17 and meta["level"] > 0
+
+
+def test_stage1_recovers_from_an_injected_nan(tmp_path, prior_env):
+    r = run(tmp_path, prior_env, "--set", "stage1.inject_nan_at=6")
+    assert r.returncode == 0, r.stderr
+    log = (tmp_path / "run" / "log.txt").read_text()
+    assert "NaN/inf at step 6" in log and "learning rate halved" in log
+    import trimesh
+
+    m = trimesh.load(tmp_path / "run" / "mesh.ply")
+    assert np.isfinite(m.vertices).all() and len(m.faces) > 0
+
+
+def test_stage1_is_deterministic(tmp_path, prior_env):
+    assert run(tmp_path, prior_env, out="a").returncode == 0
+    assert run(tmp_path, prior_env, out="b").returncode == 0
+    from meshfusion.checkpoint import load_checkpoint
+
+    ta, _ = load_checkpoint(tmp_path / "a/stage1/field.safetensors")
+    tb, _ = load_checkpoint(tmp_path / "b/stage1/field.safetensors")
+    for k in ta:
+        torch.testing.assert_close(ta[k], tb[k], rtol=0, atol=1e-6)
