@@ -209,7 +209,7 @@ def _import_pytetwild():
 
 
 def _surface_distance(points: np.ndarray, surface_vertices: np.ndarray, surface_faces: np.ndarray,
-                      samples: int = 50_000) -> np.ndarray:
+                      samples: int = 20_000) -> np.ndarray:
     """Approximate unsigned distance [N] from points to a triangle surface (dense surface samples).
 
     Good to about the sample spacing, which is all a sizing field needs; seeded, so deterministic.
