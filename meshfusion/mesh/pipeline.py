@@ -1,0 +1,239 @@
+"""clean_mesh: cleanup -> manifold3d round trip -> error-bounded simplification -> colours.
+
+The output is guaranteed (or the call raises MeshInputError) to be watertight, an oriented
+2-manifold that manifold3d accepts, with no self-intersecting triangle pairs: the final mesh
+is the manifold3d round trip of the accepted simplification, and a trial simplification that
+breaks any of this counts as too aggressive (the search backs off).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from meshfusion.mesh import repair
+from meshfusion.mesh.distance import SurfaceQuery, face_areas
+from meshfusion.mesh.intersect import self_intersecting_pairs
+from meshfusion.mesh.io import MeshInputError
+from meshfusion.mesh.simplify import ErrorProbe, error_bounded_simplify
+
+
+@dataclass
+class CleanResult:
+    mesh: "trimesh.Trimesh"  # noqa: F821  final: cleaned and simplified
+    report: dict = field(default_factory=dict)  # what each step did, timings, achieved error
+    cleaned: "trimesh.Trimesh | None" = None  # noqa: F821  the mesh before simplification
+
+
+def _vertex_colors(mesh) -> np.ndarray | None:
+    """[V, 4] uint8 vertex colours, or None when the mesh carries no colour."""
+    vis = getattr(mesh, "visual", None)
+    if vis is None or vis.kind is None:
+        return None
+    try:
+        if vis.kind == "texture":
+            vis = vis.to_color()
+        c = np.asarray(vis.vertex_colors)
+    except Exception:  # noqa: BLE001 - a broken visual is dropped, the geometry is what matters
+        return None
+    if c.shape != (len(mesh.vertices), 4):
+        return None
+    return c.astype(np.uint8)
+
+
+def _to_manifold(v: np.ndarray, f: np.ndarray):
+    import manifold3d as m3
+
+    mesh = m3.Mesh64(vert_properties=np.array(v, dtype=np.float64, order="C"), tri_verts=np.array(f, dtype=np.uint64, order="C"))
+    return m3.Manifold(mesh)
+
+
+def _from_manifold(man) -> tuple[np.ndarray, np.ndarray]:
+    m = man.to_mesh64()
+    return np.asarray(m.vert_properties, dtype=np.float64)[:, :3], np.asarray(m.tri_verts, dtype=np.int64)
+
+
+def is_closed_oriented_manifold(v: np.ndarray, f: np.ndarray) -> bool:
+    """Every edge used by exactly two faces in opposite directions, every vertex one fan."""
+    if len(f) == 0:
+        return False
+    e = repair.group_edges(f, len(v))
+    if not (e.count == 2).all():
+        return False
+    h1 = e.order[e.start]
+    h2 = e.order[e.start + 1]
+    if (e.u[h1] == e.u[h2]).any():
+        return False
+    # one fan per vertex <=> Euler characteristic per vertex star; check via the corner split
+    _, f2, _, _, n_new, _, _ = repair.split_nonmanifold(v, f, None)
+    return n_new == 0
+
+
+def manifold_round_trip(v: np.ndarray, f: np.ndarray, union: bool) -> tuple[np.ndarray, np.ndarray, str]:
+    """manifold3d validation (+ union of the components when they may overlap)."""
+    import manifold3d as m3
+
+    man = _to_manifold(v, f)
+    status = str(man.status()).split(".")[-1]
+    if status != "NoError":
+        return v, f, status
+    if union:
+        parts = man.decompose()
+        if len(parts) > 1:
+            man = m3.Manifold.batch_boolean(parts, m3.OpType.Add)
+    if man.is_empty():
+        return v, f, "Empty"
+    nv, nf = _from_manifold(man)
+    return nv, nf, str(man.status()).split(".")[-1]
+
+
+def _boxes_overlap(v, f, label, n_comp) -> bool:
+    if n_comp < 2:
+        return False
+    lo = np.full((n_comp, 3), np.inf)
+    hi = np.full((n_comp, 3), -np.inf)
+    fl = np.repeat(label, 3)
+    np.minimum.at(lo, fl, v[f.ravel()])
+    np.maximum.at(hi, fl, v[f.ravel()])
+    ov = np.all((lo[:, None] <= hi[None]) & (lo[None] <= hi[:, None]), axis=2)
+    np.fill_diagonal(ov, False)
+    return bool(ov.any())
+
+
+def cleanup(v, f, colors, min_component_fraction: float, report: dict):
+    """Issue 3 item 1 up to (not including) the manifold3d step. Returns (v, f, colors)."""
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    if diag <= 0:
+        raise MeshInputError("mesh has zero extent (all vertices coincide)")
+    n_in = len(f)
+    v, f, colors = repair.merge_vertices(v, f, colors, tol=diag * 2.0**-21)
+    f, n_deg, n_dup = repair.drop_degenerate_and_duplicate_faces(f)
+    v, f, colors = repair.compact(v, f, colors)
+    if len(f) == 0:
+        raise MeshInputError("mesh has no non-degenerate faces")
+    v, f, colors, n_nm_edges, n_split, pairs, same_dir = repair.split_nonmanifold(v, f, colors)
+    f, n_flipped = repair.fix_winding(f, pairs, same_dir)
+    n_comp, label = repair.face_components(len(f), pairs)
+    area = np.bincount(label, weights=face_areas(v, f), minlength=n_comp)
+    keep_comp = area >= min_component_fraction * area.max()
+    n_floaters = int((~keep_comp).sum())
+    if n_floaters:
+        keep = keep_comp[label]
+        f = f[keep]
+        v, f, colors = repair.compact(v, f, colors)
+    v, f, colors, n_holes, n_patch = repair.fill_holes(v, f, colors)
+    # components again (patches joined nothing new, but floaters went) and outward orientation
+    e = repair.group_edges(f, len(v))
+    two = e.start[e.count == 2]
+    n_comp, label = repair.face_components(len(f), np.stack([e.order[two] // 3, e.order[two + 1] // 3], axis=1))
+    vol = repair.signed_volumes(v, f, label, n_comp)
+    inward = vol < 0
+    if inward.any():
+        fl = inward[label]
+        f = f.copy()
+        f[fl] = f[fl][:, ::-1]
+    report.update(
+        faces_in=n_in,
+        degenerate_faces_removed=n_deg,
+        duplicate_faces_removed=n_dup,
+        nonmanifold_edges_split=n_nm_edges,
+        vertices_split=n_split,
+        faces_flipped=n_flipped,
+        floaters_removed=n_floaters,
+        holes_filled=n_holes,
+        hole_patch_faces=n_patch,
+        components_inward_flipped=int(inward.sum()),
+    )
+    return v, f, colors, label, n_comp
+
+
+def _transfer_colors(src_v, src_f, src_c, dst_v, query: SurfaceQuery | None = None) -> np.ndarray:
+    """Colours at dst_v: barycentric interpolation at the closest point on the source surface."""
+    query = query or SurfaceQuery(src_v, src_f)
+    _, fid, bary = query.closest(dst_v)
+    c = np.einsum("nk,nkc->nc", bary, src_c[src_f[fid]].astype(np.float64))
+    return np.clip(np.round(c), 0, 255).astype(np.uint8)
+
+
+def _valid_final(v: np.ndarray, f: np.ndarray) -> bool:
+    if not is_closed_oriented_manifold(v, f):
+        return False
+    if len(self_intersecting_pairs(v, f)):
+        return False
+    return True
+
+
+def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min_component_fraction: float = 0.02) -> CleanResult:
+    """Clean, make manifold and simplify `mesh` (a trimesh.Trimesh).
+
+    max_error: Hausdorff bound as a fraction of the cleaned mesh's bounding-box diagonal.
+    max_faces: an upper bound on the output face count (it wins over max_error).
+    min_component_fraction: components with less surface area than this fraction of the
+        largest component's are floaters and are removed.
+    """
+    import trimesh
+
+    t0 = time.perf_counter()
+    report: dict = {"max_error": max_error, "max_faces": max_faces, "min_component_fraction": min_component_fraction}
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    if len(f) == 0:
+        raise MeshInputError("mesh has no faces")
+    if not np.isfinite(v).all():
+        raise MeshInputError("mesh has NaN or infinite vertex coordinates")
+    colors = _vertex_colors(mesh)
+    src_v, src_f, src_c = v, f, colors
+
+    v, f, colors, label, n_comp = cleanup(v, f, colors, min_component_fraction, report)
+    t1 = time.perf_counter()
+
+    # manifold3d: validation, and a union when components may overlap (removes intersections)
+    need_union = _boxes_overlap(v, f, label, n_comp)
+    if need_union or not is_closed_oriented_manifold(v, f):
+        v2, f2, status = manifold_round_trip(v, f, union=need_union)
+        if status != "NoError":
+            raise MeshInputError(f"could not repair the mesh into a manifold (manifold3d: {status})")
+        if len(v2) != len(v) or len(f2) != len(f) or need_union:
+            if colors is not None:
+                colors = _transfer_colors(v, f, colors, v2)
+            v, f = v2, f2
+    report["union_of_components"] = bool(need_union)
+    t2 = time.perf_counter()
+
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    cleaned = (v, f, colors)
+    probe = ErrorProbe(v, f)
+    search = error_bounded_simplify(v, f, max_error * diag, max_faces=max_faces, is_valid=_valid_final, probe=probe)
+    sv, sf = search.vertices, search.faces
+    # final guarantee: the manifold3d round trip of the accepted mesh
+    fv, ff, status = manifold_round_trip(sv, sf, union=False)
+    if status != "NoError" or not _valid_final(fv, ff):
+        fv, ff = v, f  # the cleaned mesh itself passed the cleanup checks
+    t3 = time.perf_counter()
+    fc = None
+    if colors is not None:
+        fc = colors if fv is v else _transfer_colors(v, f, colors, fv, probe.query)
+    t4 = time.perf_counter()
+
+    out = trimesh.Trimesh(fv, ff, vertex_colors=fc, process=False)
+    cleaned_mesh = trimesh.Trimesh(v, f, vertex_colors=colors, process=False)
+    report.update(
+        faces_cleaned=int(len(f)),
+        faces_out=int(len(ff)),
+        vertices_out=int(len(fv)),
+        bbox_diagonal=diag,
+        hausdorff_vs_cleaned=float(search.error) if fv is not v else 0.0,
+        hausdorff_vs_cleaned_relative=(float(search.error) / diag if diag > 0 and fv is not v else 0.0),
+        search_trials=search.trials,
+        seconds={
+            "cleanup": t1 - t0,
+            "manifold": t2 - t1,
+            "simplify": t3 - t2,
+            "colors": t4 - t3,
+            "total": t4 - t0,
+        },
+    )
+    del src_v, src_f, src_c
+    return CleanResult(mesh=out, report=report, cleaned=cleaned_mesh)

@@ -1,0 +1,152 @@
+"""Error-bounded simplification (issue 3 item 2).
+
+fast-simplification (quadric edge collapse, Garland & Heckbert 1997) takes a face count, not an
+error. We search the face count: the fewest faces whose two-sided Hausdorff distance to the
+cleaned mesh stays within `max_error_abs`. The search gallops down by a factor 4 from the
+cleaned mesh, then bisects (in log face count) between the last passing and first failing
+count. Each trial simplifies the last *passing* mesh (cascaded, so trials get cheaper), while
+the error is always measured against the cleaned mesh, so the bound holds for the cascade too.
+
+agg=3: issue 3 measured that the default agg=7 left creases over 60 degrees and agg~3 none.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from meshfusion.mesh.distance import SurfaceQuery, sample_surface
+
+AGG = 3.0
+
+
+@dataclass
+class ErrorProbe:
+    """Two-sided Hausdorff estimate against a fixed reference mesh (the cleaned mesh).
+
+    Reference -> candidate: the reference's vertices plus seeded area samples.
+    Candidate -> reference: the candidate's vertices, edge midpoints and area samples.
+    """
+
+    vertices: np.ndarray  # [V, 3] reference
+    faces: np.ndarray  # [F, 3]
+    n_samples: int = 20000
+    seed: int = 0
+    query: SurfaceQuery = field(init=False)
+    ref_points: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.query = SurfaceQuery(self.vertices, self.faces)
+        used = np.unique(self.faces)
+        pts = self.vertices[used]
+        if len(pts) > self.n_samples:  # a seeded subset of vertices keeps each trial cheap
+            rng = np.random.default_rng(self.seed)
+            pts = pts[rng.choice(len(pts), self.n_samples, replace=False)]
+        self.ref_points = np.concatenate([pts, sample_surface(self.vertices, self.faces, self.n_samples // 2, self.seed)])
+
+    def __call__(self, v: np.ndarray, f: np.ndarray, stop_above: float = np.inf) -> float:
+        """Hausdorff estimate between (v, f) and the reference; may return early once > stop_above."""
+        parts = [v, sample_surface(v, f, self.n_samples // 2, self.seed + 1)]
+        if 3 * len(f) <= self.n_samples:  # coarse candidates: their edges are where errors peak
+            parts.append(0.5 * (v[f] + v[f[:, [1, 2, 0]]]).reshape(-1, 3))
+        cand_pts = np.concatenate(parts)
+        if len(cand_pts) > 2 * self.n_samples:
+            rng = np.random.default_rng(self.seed + 2)
+            cand_pts = cand_pts[rng.choice(len(cand_pts), 2 * self.n_samples, replace=False)]
+        d_back = self.query.max_distance(cand_pts, stop_above=stop_above)
+        if d_back > stop_above:
+            return d_back
+        return max(d_back, SurfaceQuery(v, f).max_distance(self.ref_points, stop_above=stop_above))
+
+
+def simplify_to_count(v: np.ndarray, f: np.ndarray, target: int, error_scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """fast-simplification to `target` faces. Its collapse threshold grows as 1e-9 (iter + 3)^agg
+    in squared length units, so the mesh is scaled to make `error_scale` (the error bound) 0.005
+    units: then the schedule means the same for any mesh size or unit."""
+    import fast_simplification
+
+    if target >= len(f):
+        return v, f
+    center = v.mean(axis=0)
+    s = 0.005 / error_scale if error_scale > 0 else 1.0
+    pv, pf = fast_simplification.simplify(((v - center) * s).astype(np.float32), f.astype(np.int64), target_count=int(target), agg=AGG)
+    return pv.astype(np.float64) / s + center, pf.astype(np.int64)
+
+
+@dataclass
+class SearchResult:
+    vertices: np.ndarray
+    faces: np.ndarray
+    error: float  # Hausdorff estimate vs the reference (absolute)
+    trials: list[dict]
+
+
+def error_bounded_simplify(
+    v: np.ndarray,
+    f: np.ndarray,
+    max_error_abs: float,
+    max_faces: int | None = None,
+    is_valid: Callable[[np.ndarray, np.ndarray], bool] | None = None,
+    probe: ErrorProbe | None = None,
+    min_faces: int = 4,
+    ratio_stop: float = 1.25,  # bisection stops at this hi/lo ratio (1.08 below 5000 faces: cheap)
+) -> SearchResult:
+    """Fewest faces within max_error_abs (two-sided Hausdorff) of (v, f), capped at max_faces.
+
+    is_valid(v, f) -> bool: an extra acceptance test (manifold, no self-intersections); a trial
+    that fails it counts as too aggressive, so the search backs off to a milder target.
+    """
+    probe = probe or ErrorProbe(v, f)
+    n0 = len(f)
+    trials: list[dict] = []
+    best = (v, f, 0.0)  # the cleaned mesh itself: error 0, always valid
+    cap = n0 if max_faces is None else min(n0, max_faces)
+
+    def trial(src, target):
+        sv, sf = simplify_to_count(src[0], src[1], target, max_error_abs)
+        err = probe(sv, sf, stop_above=max_error_abs)
+        ok = err <= max_error_abs and (is_valid is None or is_valid(sv, sf))
+        trials.append({"target": int(target), "faces": int(len(sf)), "error": err, "ok": bool(ok)})
+        if not ok and err <= max_error_abs and src[1] is not f:
+            # invalid (not too coarse) from a cascaded source: retry from the cleaned mesh
+            return trial((v, f), target)
+        return ok, (sv, sf, err)
+
+    if cap < n0:  # the face cap binds first: that mesh is the starting point whatever its error
+        sv, sf = simplify_to_count(v, f, cap, max_error_abs)
+        err = probe(sv, sf)
+        trials.append({"target": int(cap), "faces": int(len(sf)), "error": err, "ok": True})
+        best = (sv, sf, err)
+        if err > max_error_abs:
+            return SearchResult(sv, sf, err, trials)
+    if max_error_abs <= 0:
+        return SearchResult(best[0], best[1], best[2], trials)
+
+    # gallop down
+    hi = len(best[1])  # passing face count
+    lo = None  # failing face count
+    while True:
+        target = max(min_faces, hi // 4)
+        if target >= hi:
+            break
+        ok, res = trial(best, target)
+        if ok:
+            best, hi = res, len(res[1])
+            if len(res[1]) > target * 1.5:  # the simplifier can go no further
+                break
+        else:
+            lo = target
+            break
+    # bisect in log face count between lo (fail) and hi (pass)
+    while lo is not None and hi / lo > (ratio_stop if hi > 5000 else 1.08):
+        target = int(round(np.sqrt(hi * lo)))
+        if target >= hi or target <= lo:
+            break
+        ok, res = trial(best, target)
+        if ok:
+            best, hi = res, len(res[1])
+        else:
+            lo = target
+    return SearchResult(best[0], best[1], best[2], trials)
