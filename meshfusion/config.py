@@ -95,20 +95,52 @@ class Stage1Config:
 class Stage2Config:
     """Stage 2: a deformable tetrahedral surface (DMTet) refined through a soft rasterizer (Magic3D)."""
 
-    steps: int = 500
-    """Optimisation steps of the tet surface."""
+    steps: int = 300
+    """Optimisation steps (SDS updates of the SDF, vertex offsets and colour field)."""
     resolution: int = 64
-    """Side in pixels of the square renders fed to the prior."""
+    """Soft-rasterizer resolution in pixels (renders are resized to the prior's resolution)."""
     tet_grid: Literal["regular", "adaptive"] = "regular"
     """Tetrahedral grid: "regular" (a cube split into tets) or "adaptive" (pytetwild around the stage-1 surface)."""
-    tet_res: int = 48
-    """Cells per side of the regular tet grid (the adaptive grid's target edge length follows from it)."""
+    tet_res: int = 32
+    """Regular grid: cubes per axis over stage 1's occupied box (6 tets each)."""
+    fine_edge: float = 0.035
+    """Adaptive grid: target tet edge length near the stage-1 surface, world units."""
+    coarse_edge: float = 0.2
+    """Adaptive grid: target tet edge length far from the surface, world units."""
+    views_per_step: int = 4
+    """Random cameras (renders) per SDS step."""
     lr: float = 0.01
-    """Adam learning rate of the SDF values, vertex offsets and colours."""
+    """Adam learning rate of the SDF and vertex offsets (decays to 0.3 · lr)."""
+    colour_lr: float = 0.02
+    """Adam learning rate of the colour field."""
     guidance_scale: float = 20.0
     """Classifier-free guidance scale of the SDS gradient."""
+    t_min: float = 0.02
+    """Lower end of the diffusion time range (refinement uses smaller t than stage 1)."""
+    t_max: float = 0.6
+    """Upper end of the diffusion time range at the start."""
+    t_max_final: float = 0.3
+    """Upper end of the time range at the last step (linear annealing)."""
+    view_prompts: bool = True
+    """Append each camera's view word to the prompt (DreamFusion §3.2)."""
+    camera_condition: bool = True
+    """Give the toy prior the continuous camera too; text-only priors ignore it."""
+    sigma_start: float = 3e-4
+    """Soft-rasterizer blur (SoftRas sigma) at the start; annealed to sigma_end (coarse to fine)."""
+    sigma_end: float = 3e-5
+    """Soft-rasterizer blur at the last step."""
+    max_deformation: float = 0.5
+    """Vertex offsets are bounded by this fraction of the local tet edge length (DMTet)."""
+    lambda_normal: float = 0.05
+    """Weight of the normal consistency loss between adjacent faces."""
+    lambda_laplacian: float = 0.5
+    """Weight of the uniform Laplacian smoothing loss on the surface vertices."""
+    lambda_sdf_sign: float = 0.01
+    """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
+    lambda_mask: float = 0.0
+    """Weight of a mask loss that keeps the silhouette near stage 1's (0: off)."""
     checkpoint_every: int = 100
-    """Write a checkpoint every this many steps (and always at the end)."""
+    """Checkpoint every N steps (and at the end)."""
 
 
 @dataclass

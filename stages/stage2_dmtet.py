@@ -1,0 +1,229 @@
+"""Stage 2: DMTet refinement (Shen et al. 2021; Magic3D §3.2) under the same frozen prior.
+
+From stage 1's artifact (the voxel field and its extraction level) it builds a tetrahedral grid
+around the occupied box (regular Kuhn grid, or an adaptive pytetwild grid fine near stage 1's
+surface), initialises an SDF on the grid vertices from the density, and optimises SDF values,
+bounded vertex offsets and a colour field through differentiable marching tetrahedra and the soft
+rasterizer with SDS, normal consistency, Laplacian smoothing and the SDF sign regulariser. The tet
+grid is kept in every checkpoint (pytetwild's output differs run to run).
+
+SDF initialisation: sdf = (log τ − log σ(x)) / 4, clamped to [−1, 1] — "threshold − density" as
+Magic3D and threestudio write it, but in log space, because the field's density is exp-activated
+and spans orders of magnitude (a linear difference saturates a few voxels from the surface).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from meshfusion.runner import StageContext
+
+NAME = "stage2"
+INPUTS: tuple[int, ...] = (1,)
+
+
+def vertex_normals(v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """Area-weighted vertex normals [V, 3] of a triangle mesh (faces counter-clockwise from outside)."""
+    fn = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # [F, 3], |fn| = 2·area
+    n = torch.zeros_like(v).index_add_(0, f.reshape(-1), fn.repeat_interleave(3, dim=0))
+    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def face_adjacency(f: torch.Tensor) -> torch.Tensor:
+    """Pairs of faces sharing an edge [P, 2] (each interior edge once)."""
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]).sort(dim=1).values  # [3F, 2]
+    face = torch.arange(f.shape[0], device=f.device).repeat(3)
+    key = e[:, 0] * (int(e.max()) + 1) + e[:, 1]
+    order = key.argsort()
+    key, face = key[order], face[order]
+    same = key[1:] == key[:-1]
+    return torch.stack([face[:-1][same], face[1:][same]], dim=1)
+
+
+def normal_consistency_loss(v: torch.Tensor, f: torch.Tensor, adjacency: torch.Tensor) -> torch.Tensor:
+    fn = torch.linalg.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    fn = fn / fn.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return (1 - (fn[adjacency[:, 0]] * fn[adjacency[:, 1]]).sum(-1)).mean()
+
+
+def laplacian_loss(v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """Uniform Laplacian: squared distance of each vertex to the mean of its neighbours."""
+    e = torch.cat([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e = torch.cat([e, e.flip(1)])
+    total = torch.zeros_like(v).index_add_(0, e[:, 0], v[e[:, 1]])
+    count = torch.zeros(v.shape[0], device=v.device).index_add_(0, e[:, 0], torch.ones(e.shape[0], device=v.device))
+    return ((v - total / count.clamp_min(1)[:, None]) ** 2).sum(-1).mean()
+
+
+def sdf_sign_loss(sdf: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+    """Fantasia3D/Magic3D's SDF regulariser: BCE between sigmoid(sdf_a) and sign(sdf_b) on crossing edges."""
+    a, b = sdf[edges[:, 0]], sdf[edges[:, 1]]
+    crossing = (a > 0) != (b > 0)
+    if not crossing.any():
+        return sdf.sum() * 0
+    a, b = a[crossing], b[crossing]
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    return bce(a, (b > 0).float()) + bce(b, (a > 0).float())
+
+
+class DMTetStage:
+    name = NAME
+
+    def __init__(self, ctx: StageContext):
+        import trimesh
+
+        from meshfusion.fields.artifact import FIELD_FILE, load_field
+        from meshfusion.geometry.tetgrid import adaptive_tet_grid, regular_tet_grid
+        from meshfusion.priors import load_prior
+
+        self.ctx = ctx
+        self.cfg = cfg = ctx.config.stage2
+        self.total_steps = cfg.steps
+        self.device = torch.device(ctx.device)
+        torch.set_num_threads(ctx.config.threads)
+        if ctx.input_dir is None or not (Path(ctx.input_dir) / FIELD_FILE).exists():
+            raise ValueError("stage 2 needs stage 1's field (stage1/field.safetensors): run stage 1 first")
+        self.field, meta = load_field(Path(ctx.input_dir) / FIELD_FILE, ctx.device)
+        self.level = float(meta["level"])
+        kwargs = {"use_camera": cfg.camera_condition} if ctx.config.prior == "toy" else {}
+        self.prior = load_prior(ctx.config.prior, ctx.device, **kwargs)
+        coarse = trimesh.load(ctx.input_mesh, force="mesh") if ctx.input_mesh else None
+        lo, hi = self._box(coarse)
+        if cfg.tet_grid == "adaptive":
+            grid = adaptive_tet_grid(np.asarray(coarse.vertices), np.asarray(coarse.faces), lo, hi, cfg.fine_edge, cfg.coarse_edge)
+        else:
+            grid = regular_tet_grid(cfg.tet_res, lo, hi)
+        self._set_grid(grid)
+        with torch.no_grad():
+            sigma = self.field.density_at(self.grid_vertices).clamp_min(1e-8)
+            sdf0 = ((math.log(self.level) - torch.log(sigma)) / 4).clamp(-1, 1)
+        self.sdf = torch.nn.Parameter(sdf0.clone())
+        self.deform = torch.nn.Parameter(torch.zeros_like(self.grid_vertices))
+        self._make_optimizer()
+
+    def _box(self, coarse) -> tuple[np.ndarray, np.ndarray]:
+        """Stage 1's occupied box, padded, inside the field's bounds."""
+        b = self.field.bound
+        if coarse is None or len(coarse.faces) == 0:
+            return np.full(3, -b), np.full(3, b)
+        pad = 0.08 + 2 * self.field.voxel_size
+        return np.maximum(coarse.bounds[0] - pad, -b), np.minimum(coarse.bounds[1] + pad, b)
+
+    def _set_grid(self, grid) -> None:
+        self.grid = grid
+        d = self.device
+        self.grid_vertices = torch.from_numpy(grid.vertices).float().to(d)
+        self.tets = torch.from_numpy(grid.tets).to(d)
+        self.edges = torch.from_numpy(grid.edges).to(d)
+        self.tet_edges = torch.from_numpy(grid.tet_edges).to(d)
+        self.local_size = torch.from_numpy(grid.local_size).float().to(d)
+
+    def _make_optimizer(self) -> None:
+        self.opt = torch.optim.Adam([
+            {"params": [self.sdf, self.deform], "lr": self.cfg.lr},
+            {"params": [self.field.albedo], "lr": self.cfg.colour_lr},
+        ])
+
+    def surface(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The current mesh: (vertices [M, 3], faces [F, 3])."""
+        from meshfusion.geometry.marching_tets import marching_tets
+        from meshfusion.geometry.tetgrid import bounded_deformation
+
+        v = self.grid_vertices + bounded_deformation(self.deform, self.local_size, self.cfg.max_deformation)
+        return marching_tets(v, self.sdf, self.tets, self.edges, self.tet_edges)
+
+    def step(self, step: int) -> dict[str, float]:
+        from meshfusion.cameras import light_directions, sample_cameras
+        from meshfusion.render.soft_rasterizer import SoftRasterSettings, soft_rasterize
+
+        cfg, gen = self.cfg, self.ctx.generator
+        frac = step / max(self.total_steps - 1, 1)
+        self.opt.param_groups[0]["lr"] = cfg.lr * 0.3**frac
+        mv, faces = self.surface()
+        if faces.shape[0] == 0:
+            raise RuntimeError("stage 2 lost the whole surface (the SDF has no zero crossing); try a lower lr or guidance")
+        cams = sample_cameras(cfg.views_per_step, gen)
+        lights = light_directions(cams, gen).to(self.device)  # [B, 3]
+        background = 0.25 + 0.75 * torch.rand(cfg.views_per_step, generator=gen)
+        albedo = self.field.albedo_at(mv)  # [M, 3]
+        normals = vertex_normals(mv, faces)  # [M, 3]
+        shade = 0.35 + 0.65 * torch.einsum("vc,bc->bv", normals, lights).clamp_min(0)  # [B, M]
+        colour = albedo[None] * shade[..., None]  # [B, M, 3]
+        sigma = cfg.sigma_start * (cfg.sigma_end / cfg.sigma_start) ** frac
+        settings = SoftRasterSettings(image_size=cfg.resolution, sigma=sigma, gamma=1e-4, cull_backfaces=True)
+        bg = background[:, None].expand(-1, 3).to(self.device)
+        out = soft_rasterize(mv, faces, colour, cams, settings, background=bg)
+        images = out.image.permute(0, 3, 1, 2).clamp(0, 1)  # [B, 3, H, W]
+        cond = self.prior.condition(self.ctx.prompt, cams, view_prompts=cfg.view_prompts)
+        hi = cfg.t_max + (cfg.t_max_final - cfg.t_max) * frac
+        sds = self.prior.sds(images, cond, t_range=(cfg.t_min, max(hi, cfg.t_min + 0.01)), guidance_scale=cfg.guidance_scale, generator=gen)
+        adjacency = face_adjacency(faces)
+        reg = {
+            "normal": normal_consistency_loss(mv, faces, adjacency),
+            "laplacian": laplacian_loss(mv, faces) / self.local_size.mean() ** 2,
+            "sdf_sign": sdf_sign_loss(self.sdf, self.edges),
+        }
+        loss = sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"] + cfg.lambda_sdf_sign * reg["sdf_sign"]
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "faces": float(faces.shape[0]),
+                "normal": float(reg["normal"].detach())}
+
+    # -- checkpoints --------------------------------------------------------------------------
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
+        from meshfusion.checkpoint import optimizer_to_tensors
+        from meshfusion.geometry.tetgrid import tetgrid_to_tensors
+
+        opt_t, opt_meta = optimizer_to_tensors(self.opt)
+        tensors = {"sdf": self.sdf.detach(), "deform": self.deform.detach(), "albedo": self.field.albedo.detach()}
+        tensors |= tetgrid_to_tensors(self.grid) | opt_t
+        return tensors, {"optimizer": opt_meta, "tet_grid": self.cfg.tet_grid}
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+        from meshfusion.checkpoint import CheckpointError, optimizer_from_tensors
+        from meshfusion.geometry.tetgrid import tetgrid_from_tensors
+
+        missing = [k for k in ("sdf", "deform", "albedo") if k not in tensors]
+        if missing:
+            raise CheckpointError(f"stage2 checkpoint is missing {missing}")
+        self._set_grid(tetgrid_from_tensors(tensors))  # never regenerate the grid on resume
+        with torch.no_grad():
+            self.sdf = torch.nn.Parameter(tensors["sdf"].to(self.device).clone())
+            self.deform = torch.nn.Parameter(tensors["deform"].to(self.device).clone())
+            self.field.albedo = torch.nn.Parameter(tensors["albedo"].to(self.device).clone())
+        self._make_optimizer()
+        optimizer_from_tensors(self.opt, tensors, meta["optimizer"])
+
+    # -- artifact -----------------------------------------------------------------------------
+    def finish(self, stage_dir: Path) -> Path:
+        import trimesh
+
+        from meshfusion.render.preview import save_four_views, save_turntable
+
+        with torch.no_grad():
+            mv, faces = self.surface()
+            colours = self.field.albedo_at(mv).clamp(0, 1)
+        if faces.shape[0] == 0:
+            raise RuntimeError("stage 2 ended with an empty surface")
+        vc = (colours.cpu().numpy() * 255).round().astype(np.uint8)
+        mesh = trimesh.Trimesh(mv.cpu().numpy(), faces.cpu().numpy(), vertex_colors=vc, process=False)
+        out = stage_dir / "mesh.glb"
+        mesh.export(out)
+        mesh.export(stage_dir / "mesh.ply")
+        save_four_views(mesh, stage_dir / "preview.png")
+        save_turntable(mesh, stage_dir / "turntable.gif")
+        stats = {"tet_grid": self.cfg.tet_grid, "tet_vertices": self.grid.num_vertices, "tets": self.grid.num_tets,
+                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight)}
+        (stage_dir / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+        self.ctx.logger.info(f"stage2: {stats}")
+        return out
+
+
+def build(ctx: StageContext) -> DMTetStage:
+    return DMTetStage(ctx)
