@@ -152,7 +152,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     modules = _load_modules(requested)
     done = rf.done_stages(existing) if existing is not None else set()
     inputs = {n: tuple(m.INPUTS) for n, m in modules.items()}
-    plan = _plan(requested, done, inputs, f" --out {out}")
+    plan = _plan(requested, done, inputs, lambda st: f'meshfusion run "{prompt}" --stages {st} --out {out}')
 
     # Validation is over: from here on the folder is created and written.
     torch_version = _torch_version()
@@ -173,10 +173,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     return _execute(out, record, plan, modules, config)
 
 
-def _plan(requested, done, inputs, hint):
+def _plan(requested, done, inputs, example):
     from meshfusion.runner import plan_inputs
 
-    return plan_inputs(requested, done, inputs, hint)
+    return plan_inputs(requested, done, inputs, example)
 
 
 def _torch_version() -> str:
@@ -221,7 +221,9 @@ def cmd_resume(args: argparse.Namespace) -> int:
         return EXIT_OK
     _check_device(config.device)
     modules = _load_modules(remaining)
-    plan = _plan(remaining, done, {n: tuple(m.INPUTS) for n, m in modules.items()}, f" (meshfusion run ... --out {out})")
+    prompt = record["prompt"]
+    plan = _plan(remaining, done, {n: tuple(m.INPUTS) for n, m in modules.items()},
+                 lambda st: f'meshfusion run "{prompt}" --stages {st} --out {out}')
     from meshfusion.config import config_to_dict
 
     record["config"] = config_to_dict(config)

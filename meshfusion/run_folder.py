@@ -10,6 +10,7 @@
       "config": {...resolved RunConfig as a nested dict...},
       "stages_requested": [1, 2, 3],          # what the last `run` asked for; `resume` finishes these
       "versions": {"meshfusion": "0.1.0", "torch": "2.13.0+cpu", "python": "3.11.7"},
+      "torch_threads": 1,                     # determinism holds for the same seed and thread count
       "created": "2025-...Z", "updated": "2025-...Z",
       "final_mesh": "mesh.glb" | null,        # copy of the last finished stage's mesh
       "stages": {

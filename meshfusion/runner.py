@@ -117,23 +117,25 @@ class StageModule(Protocol):
 class StageInterrupted(Exception):
     """SIGINT/SIGTERM arrived; the stage was checkpointed. The CLI exits with code 130."""
 
-    def __init__(self, run_dir: Path, stage: str, step: int, total: int):
+    def __init__(self, run_dir: Path, stage: str, step: int | None, total: int | None):
         self.run_dir, self.stage, self.step, self.total = Path(run_dir), stage, step, total
-        super().__init__(
-            f"interrupted in {stage} at step {step}/{total}; checkpoint saved. "
-            f"Resume with: meshfusion resume {run_dir}"
-        )
+        where = f"in {stage} at step {step}/{total}; checkpoint saved" if step is not None else f"before {stage}"
+        super().__init__(f"interrupted {where}. Resume with: meshfusion resume {run_dir}")
 
 
 # --- planning: which stage reads which ----------------------------------------------------------
 
 
 def plan_inputs(
-    requested: list[int], done: set[int], inputs: dict[int, tuple[int, ...]], run_hint: str = ""
+    requested: list[int],
+    done: set[int],
+    inputs: dict[int, tuple[int, ...]],
+    example: Callable[[str], str] | None = None,
 ) -> dict[int, int | None]:
     """For each requested stage, the stage it reads its input from.
 
-    ``done`` are the stages finished in the run folder. Running stage n makes every later stage
+    ``done`` are the stages finished in the run folder; ``example`` turns a ``--stages`` value into
+    a command line for the refusal message. Running stage n makes every later stage
     stale (it was built from the old output), so those stop counting as done.
     """
     available = set(done)
@@ -146,10 +148,9 @@ def plan_inputs(
             if source is None:
                 alt = " or ".join(f"stage {m}" for m in wanted)
                 first = wanted[-1]
-                raise UserError(
-                    f"stage {n} needs the output of {alt}, which this run does not have; "
-                    f"run stage {first} first (e.g. --stages {first},{n}){run_hint}"
-                )
+                stages = f"{first},{n}"
+                how = f" (e.g. {example(stages)})" if example else f" (e.g. --stages {stages})"
+                raise UserError(f"stage {n} needs the output of {alt}, which this run does not have; run stage {first} first{how}")
         plan[n] = source
         available = {m for m in available if m < n} | {n}
     return plan
@@ -521,11 +522,17 @@ def execute(
     logger = open_run_logger(run_dir)
     session = _Session(run_dir=run_dir, record=record, config=config, logger=logger, flag=_SignalFlag(), echo=echo)
     final: Path | None = None
+    threads = torch.get_num_threads()
+    if record.setdefault("torch_threads", threads) != threads:
+        msg = (f"warning: this run was made with {record['torch_threads']} torch threads, now {threads}; "
+               f"results can differ in the last digits (set OMP_NUM_THREADS={record['torch_threads']} to match)")
+        logger.warning(msg)
+        print(msg, file=sys.stderr)
     try:
         with session.flag:
             for number, input_stage in plan.items():
                 if session.flag.signum is not None and final is not None:
-                    raise StageInterrupted(run_dir, rf.STAGE_NAMES[number], 0, 0)
+                    raise StageInterrupted(run_dir, rf.STAGE_NAMES[number], None, None)
                 try:
                     run_stage(session, number, modules[number], input_stage, record["prompt"])
                 except (StageInterrupted, UserError):

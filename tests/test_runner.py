@@ -142,6 +142,7 @@ def test_run_json_schema(baseline):
     assert record["versions"]["meshfusion"]
     assert record["stages_requested"] == [1, 2]
     assert record["final_mesh"] == "mesh.glb"
+    assert record["torch_threads"] == 1  # the children run with OMP_NUM_THREADS=1
     assert set(record["stages"]) == {"stage1", "stage2", "stage3"}
     for name, rec in record["stages"].items():
         assert rec["status"] in ("pending", "running", "done")
