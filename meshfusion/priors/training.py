@@ -196,3 +196,17 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
     return out_dir / "toy_prior.safetensors"
 
 
+
+
+def export_from_checkpoint(train_dir: Path, out_path: Path) -> Path:
+    """Write the EMA weights of the newest training checkpoint as a prior weights file (to try a prior mid-training)."""
+    from meshfusion.checkpoint import CheckpointError
+
+    found = latest_checkpoint(Path(train_dir) / "checkpoints")
+    if found is None:
+        raise CheckpointError(f"no valid checkpoint in {train_dir}/checkpoints")
+    _, tensors, meta = found
+    ema = ToyDiffusionModel()
+    load_state_strict(ema, split_prefix(tensors, "ema"), "prior EMA")
+    export_weights(ema, Path(out_path), {"from_checkpoint_step": meta["step"], "wall_time_min": round(meta["elapsed_s"] / 60, 2)})
+    return Path(out_path)
