@@ -1,0 +1,341 @@
+"""A differentiable soft rasterizer in pure torch (SoftRas, Liu et al. 2019, "Soft Rasterizer").
+
+For every pixel ``p`` and triangle ``j`` SoftRas defines a soft coverage (§3.2, eq. 1)
+
+    D_j(p) = sigmoid(δ_j(p) · d²(p, j) / σ)
+
+where ``d`` is the distance from the pixel centre to the triangle's edges (in NDC units, as
+SoftRas) and ``δ = +1`` inside the triangle, ``-1`` outside. The silhouette is
+``A(p) = 1 - Π_j (1 - D_j(p))`` (eq. 4) and attributes are blended with a depth softmax (eq. 2-3)
+
+    w_j = D_j exp(z_j / γ) / (Σ_k D_k exp(z_k / γ) + exp(ε / γ)),   I = Σ_j w_j C_j + w_b C_b
+
+with ``z = (far - depth) / (far - near)`` (larger = closer). ``C_j(p)`` interpolates the
+per-vertex attributes with perspective-correct barycentrics, clamped to the triangle for pixels
+outside it (as SoftRas). Like SoftRas' kernel, a pair is dropped when ``D < dist_eps``, which
+bounds each triangle's reach to ``sqrt(σ · ln(1/dist_eps - 1))``.
+
+Cost. SoftRas' kernel loops over all faces for every pixel. Here each triangle's screen bounding
+box, dilated by its reach, enumerates its candidate (pixel, triangle) pairs; everything after
+that runs on the pairs only, and per-pixel sums are ``index_add`` (the softmax shift is a
+``scatter_reduce`` max). Cost grows with the pixels the triangles cover, plus a constant per
+triangle. :func:`soft_rasterize_reference` is the dense (all pixels × all faces) twin for tests.
+
+Two aggregations (``SoftRasterSettings.aggregation``):
+
+* ``"alpha"`` (default): ``I = A · fg + (1 - A) · background`` with ``fg`` the depth softmax over
+  triangles only. The image's edges then move smoothly with the geometry, which is what SDS needs.
+* ``"softras"``: the paper's eq. 2-3 with the background term ``exp(ε / γ)``. With the usual small
+  ``γ`` the triangles win wherever they reach, so the image carries little silhouette gradient.
+
+Conventions and simplifications (documented limits):
+
+* Cameras: ``meshfusion.cameras.Cameras`` (``full_projection()``, OpenGL clip space) or any
+  world → clip matrices [B, 4, 4]. Square images; row 0 is the top (NDC y = +1); pixel ``(i, j)``
+  has its centre at NDC ``x = (j + 0.5) / W · 2 - 1``, ``y = 1 - (i + 0.5) / H · 2``.
+* Near plane: a triangle with any vertex at view depth ``<= near`` is dropped whole (no
+  clipping). Toy-world cameras are ≥ 2 units from objects of radius < 0.8, so it never happens.
+* Back faces: rendered by default, as SoftRas (they are behind the front faces of a closed mesh,
+  so the depth softmax hides them); ``cull_backfaces=True`` drops triangles that are clockwise on
+  screen (normals away from the camera for counter-clockwise-outward meshes), halving the work.
+* ``depth`` is the foreground's softmax-weighted view depth (0 where no triangle reaches).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+
+@dataclass
+class SoftRasterSettings:
+    """Settings of :func:`soft_rasterize` (defaults follow SoftRas where it has one)."""
+
+    image_size: int = 64
+    """Square image side in pixels."""
+    sigma: float = 1e-4
+    """Sharpness of the coverage sigmoid, in squared NDC units (SoftRas: 1e-4)."""
+    gamma: float = 1e-4
+    """Temperature of the depth softmax (SoftRas: 1e-4); smaller = harder z-buffer."""
+    dist_eps: float = 1e-4
+    """Pairs with coverage below this are dropped (SoftRas' ``dist_eps``); sets each triangle's reach."""
+    near: float = 0.1
+    """View depth of the near plane: triangles with a vertex nearer are dropped (no clipping)."""
+    far: float = 10.0
+    """View depth used to normalise z for the depth softmax."""
+    cull_backfaces: bool = False
+    """Drop triangles facing away from the camera (clockwise on screen)."""
+    aggregation: Literal["alpha", "softras"] = "alpha"
+    """``alpha``: A·fg + (1-A)·background; ``softras``: the paper's softmax with a background term."""
+    background_eps: float = 1e-3
+    """SoftRas' ε: the normalised depth of the background in the ``softras`` aggregation."""
+
+
+@dataclass
+class SoftRasterOutput:
+    image: torch.Tensor  # [B, H, W, C] blended attributes
+    mask: torch.Tensor  # [B, H, W] soft silhouette A
+    depth: torch.Tensor  # [B, H, W] foreground view depth (0 where nothing reaches)
+
+
+def _mvp(cameras, dtype: torch.dtype, device: torch.device) -> torch.Tensor:  # [B, 4, 4]
+    mvp = cameras if isinstance(cameras, torch.Tensor) else cameras.full_projection()
+    if mvp.ndim == 2:
+        mvp = mvp[None]
+    return mvp.to(dtype=dtype, device=device)
+
+
+def _project(vertices: torch.Tensor, mvp: torch.Tensor, size: int):
+    """World vertices [V, 3] -> screen positions in pixels [B, V, 2] (y down) and view depth [B, V]."""
+    v_h = torch.cat([vertices, torch.ones_like(vertices[:, :1])], dim=-1)  # [V, 4]
+    clip = torch.einsum("bij,vj->bvi", mvp, v_h)  # [B, V, 4]
+    w = clip[..., 3]  # = view depth for a perspective projection
+    w_safe = torch.where(w.abs() > 1e-12, w, torch.ones_like(w))
+    ndc = clip[..., :2] / w_safe[..., None]
+    screen = torch.stack([(ndc[..., 0] + 1) * (0.5 * size), (1 - ndc[..., 1]) * (0.5 * size)], dim=-1)
+    return screen, w
+
+
+def _face_attributes(attributes: torch.Tensor, faces: torch.Tensor, batch: int) -> torch.Tensor:
+    """[V, C] or [B, V, C] -> [B, F, 3, C]."""
+    if attributes.ndim == 2:
+        return attributes[faces][None].expand(batch, -1, -1, -1)
+    return attributes[:, faces]
+
+
+def _reach(settings: SoftRasterSettings) -> tuple[float, float]:
+    """(sigma in squared pixels, squared-distance cutoff in squared pixels)."""
+    half = 0.5 * settings.image_size
+    sigma_px = settings.sigma * half * half
+    logit_cut = math.log(1.0 / settings.dist_eps - 1.0)  # D = sigmoid(-x) < dist_eps  <=>  x > logit_cut
+    return sigma_px, sigma_px * logit_cut
+
+
+def soft_rasterize(
+    vertices: torch.Tensor,  # [V, 3] world space
+    faces: torch.Tensor,  # [F, 3] int64, counter-clockwise seen from outside
+    attributes: torch.Tensor,  # [V, C] or [B, V, C]
+    cameras,  # meshfusion.cameras.Cameras or world -> clip [B, 4, 4]
+    settings: SoftRasterSettings | None = None,
+    background: torch.Tensor | float = 0.0,  # [C], [B, C] or a scalar
+) -> SoftRasterOutput:
+    """Render soft attribute, mask and depth images; cost ∝ covered pixels (see module doc)."""
+    s = settings or SoftRasterSettings()
+    size = s.image_size
+    dtype, device = vertices.dtype, vertices.device
+    mvp = _mvp(cameras, dtype, device)
+    batch, n_faces = mvp.shape[0], faces.shape[0]
+    screen, w = _project(vertices, mvp, size)  # [B, V, 2], [B, V]
+    sigma_px, cut2 = _reach(s)
+    reach = math.sqrt(cut2)
+
+    tri = screen[:, faces]  # [B, F, 3, 2]
+    tri_w = w[:, faces]  # [B, F, 3]
+    attr = _face_attributes(attributes, faces, batch)  # [B, F, 3, C]
+    n_chan = attr.shape[-1]
+
+    # --- per-face constants, one row per quantity (structure of arrays: every per-pair op below
+    # is a contiguous 1-D op; reductions over tiny [.., 3, 2] dims are several times slower)
+    x = [tri[..., k, 0].reshape(-1) for k in range(3)]  # 3 x [B*F]
+    y = [tri[..., k, 1].reshape(-1) for k in range(3)]
+    ex = [x[(k + 1) % 3] - x[k] for k in range(3)]  # edge k: corner k -> k + 1
+    ey = [y[(k + 1) % 3] - y[k] for k in range(3)]
+    inv_len2 = [1.0 / (ex[k] * ex[k] + ey[k] * ey[k]).clamp_min(1e-20) for k in range(3)]
+    area2 = ex[0] * ey[2].neg() - ey[0] * ex[2].neg()  # [B*F] 2 x signed area, y down
+    inv_area2 = 1.0 / torch.where(area2.abs() > 1e-12, area2, torch.ones_like(area2))
+    w_safe = torch.where(tri_w > s.near, tri_w, torch.ones_like(tri_w))  # dropped faces: no inf in backward
+    inv_w = [1.0 / w_safe[..., k].reshape(-1) for k in range(3)]
+
+    # --- candidate (pixel, triangle) pairs from dilated bounding boxes (integer work, no grad)
+    with torch.no_grad():
+        keep = (tri_w > s.near).all(-1).reshape(-1) & (area2.abs() > 1e-12)  # [B*F]
+        if s.cull_backfaces:
+            keep &= area2 < 0  # counter-clockwise in NDC (y up) = clockwise on screen (y down)
+        lo = tri.amin(2).reshape(-1, 2) - reach  # [B*F, 2]
+        hi = tri.amax(2).reshape(-1, 2) + reach
+        first = torch.ceil(lo - 0.5)
+        last = torch.floor(hi - 0.5)
+        keep &= (first <= size - 1).all(-1) & (last >= 0).all(-1) & torch.isfinite(lo).all(-1)
+        first = first.clamp(0, size - 1).long()
+        last = last.clamp(-1, size - 1).long()
+        count = (last - first + 1).clamp_min(0)  # [B*F, 2]
+        n_pix = count[:, 0] * count[:, 1] * keep  # [B*F]
+        face_id = n_pix.nonzero()[:, 0]  # [Fk] flat (b, f) ids with candidates
+        per_face = n_pix[face_id]
+        pair_face = torch.repeat_interleave(face_id, per_face)  # [N0] flat (b, f)
+        start = torch.repeat_interleave(torch.cumsum(per_face, 0) - per_face, per_face)
+        local = torch.arange(pair_face.shape[0], device=device) - start
+        nx = count[pair_face, 0]
+        px = first[pair_face, 0] + local % nx
+        py = first[pair_face, 1] + local // nx
+        # Drop candidates farther than the reach outside one of the edge lines (the bounding box
+        # corners of slanted triangles): about half of them for small triangles.
+        cx, cy = px.to(dtype) + 0.5, py.to(dtype) + 0.5
+        orient = torch.sign(area2)[pair_face]
+        near_all = torch.ones_like(cx, dtype=torch.bool)
+        for k in range(3):
+            fx, fy = x[k][pair_face], y[k][pair_face]
+            line = (ex[k][pair_face] * (cy - fy) - ey[k][pair_face] * (cx - fx)) * orient
+            near_all &= line * line.abs() * inv_len2[k][pair_face] > -cut2  # signed dist² > -reach²
+        sel = near_all.nonzero()[:, 0]
+        pair_bf, px, py = pair_face[sel], px[sel], py[sel]  # [N]
+        pixel = (pair_bf // n_faces) * (size * size) + py * size + px  # [N] flat (b, y, x)
+        cx, cy = px.to(dtype) + 0.5, py.to(dtype) + 0.5
+
+    # --- per-pair geometry (differentiable): one gather of all per-face rows
+    attr_rows = attr.reshape(batch * n_faces, 3 * n_chan).t()  # [3C, B*F]
+    rows = torch.cat([torch.stack(x + y + ex + ey + inv_len2 + inv_w + [inv_area2]), attr_rows], 0)
+    g = rows.index_select(1, pair_bf)  # [19 + 3C, N]
+    gx, gy, gex, gey, gil, giw = g[0:3], g[3:6], g[6:9], g[9:12], g[12:15], g[15:18]
+    g_ia = g[18]
+    dx = cx - gx  # [3, N] pixel relative to each corner
+    dy = cy - gy
+    cross = gex * dy - gey * dx  # [3, N] edge functions; corner k+2 is opposite edge k
+    bary = cross[[1, 2, 0]] * g_ia  # [3, N]
+    inside = (bary >= 0).all(0)  # [N]
+    t = ((dx * gex + dy * gey) * gil).clamp(0, 1)  # [3, N] nearest point on each edge segment
+    rx = dx - t * gex
+    ry = dy - t * gey
+    dist2 = (rx * rx + ry * ry).amin(0)  # [N] squared distance to the boundary, pixels²
+    reached = inside | (dist2 < cut2)
+    logit = torch.where(inside, dist2, -dist2) / sigma_px  # [N]
+    coverage = torch.where(reached, torch.sigmoid(logit), torch.zeros_like(logit))  # [N] D_j(p)
+    log_uncovered = torch.where(reached, -F.softplus(logit), torch.zeros_like(logit))  # [N] log(1 - D)
+
+    bc = bary.clamp(0, 1)
+    q = bc * giw  # perspective-correct interpolation: 1/w is affine on screen
+    q_sum = q.sum(0)  # [N]
+    depth = bc.sum(0) / q_sum  # [N] view depth (bc normalised to sum 1)
+    bp = q / q_sum  # [3, N]
+    attr_k = g[19:].reshape(3, n_chan, -1)  # [3, C, N]
+    value = (bp[:, None] * attr_k).sum(0).t()  # [N, C]
+    z = (s.far - depth) / (s.far - s.near)  # [N] larger = closer
+
+    # --- per-pixel aggregation
+    n_pixels = batch * size * size
+    with torch.no_grad():
+        z_fill = torch.where(reached, z, torch.full_like(z, -1e30))
+        z_max = torch.full((n_pixels,), -1e30, dtype=dtype, device=device)
+        if s.aggregation == "softras":
+            z_max.fill_(s.background_eps)
+        z_max = z_max.scatter_reduce(0, pixel, z_fill, reduce="amax", include_self=True)
+    # Un-normalised softmax weights; unreached pairs get exp(-inf) = 0 (and no inf * 0 = nan).
+    shift = torch.where(reached, z - z_max[pixel], torch.full_like(z, -math.inf))
+    u = coverage * torch.exp(shift / s.gamma)  # [N]
+    den = torch.zeros(n_pixels, dtype=dtype, device=device).index_add(0, pixel, u)
+    num = torch.zeros(n_pixels, n_chan, dtype=dtype, device=device).index_add(0, pixel, u[:, None] * value)
+    dnum = torch.zeros(n_pixels, dtype=dtype, device=device).index_add(0, pixel, u * depth)
+    log_unc = torch.zeros(n_pixels, dtype=dtype, device=device).index_add(0, pixel, log_uncovered)
+    mask = 1.0 - torch.exp(log_unc)  # [B*H*W]
+
+    bg = torch.as_tensor(background, dtype=dtype, device=device)
+    bg = bg.reshape(-1, 1, n_chan if bg.numel() > 1 else 1).expand(batch, size * size, n_chan).reshape(n_pixels, n_chan)
+    safe_den = den.clamp_min(1e-30)
+    depth_img = dnum / safe_den
+    if s.aggregation == "alpha":
+        image = mask[:, None] * (num / safe_den[:, None]) + (1.0 - mask[:, None]) * bg
+    elif s.aggregation == "softras":
+        w_bg = torch.exp((s.background_eps - z_max) / s.gamma)  # [B*H*W]
+        image = (num + w_bg[:, None] * bg) / (den + w_bg)[:, None]
+    else:
+        raise ValueError(f"unknown aggregation {s.aggregation!r}; use 'alpha' or 'softras'")
+    return SoftRasterOutput(
+        image=image.reshape(batch, size, size, n_chan),
+        mask=mask.reshape(batch, size, size),
+        depth=depth_img.reshape(batch, size, size),
+    )
+
+
+def soft_rasterize_reference(
+    vertices: torch.Tensor,
+    faces: torch.Tensor,
+    attributes: torch.Tensor,
+    cameras,
+    settings: SoftRasterSettings | None = None,
+    background: torch.Tensor | float = 0.0,
+) -> SoftRasterOutput:
+    """Brute-force twin of :func:`soft_rasterize`: every pixel against every face, [B, F, H, W].
+
+    Written independently (explicit loops over the 3 edges, dense tensors) so that the tests
+    compare two implementations of the same definition. Memory ∝ B·F·H·W: tiny inputs only.
+    """
+    s = settings or SoftRasterSettings()
+    size = s.image_size
+    dtype, device = vertices.dtype, vertices.device
+    mvp = _mvp(cameras, dtype, device)
+    batch = mvp.shape[0]
+    screen, w = _project(vertices, mvp, size)
+    sigma_px, cut2 = _reach(s)
+    tri = screen[:, faces]  # [B, F, 3, 2]
+    tri_w = w[:, faces]  # [B, F, 3]
+    attr = _face_attributes(attributes, faces, batch)  # [B, F, 3, C]
+
+    ij = torch.arange(size, dtype=dtype, device=device) + 0.5
+    py, px = torch.meshgrid(ij, ij, indexing="ij")  # [H, W]
+    P = torch.stack([px, py], -1)[None, None]  # [1, 1, H, W, 2]
+    corner = [tri[:, :, k, None, None, :] for k in range(3)]  # each [B, F, 1, 1, 2]
+
+    def edge_fn(p0, p1):  # [B, F, H, W] (p1 - p0) x (P - p0)
+        return (p1[..., 0] - p0[..., 0]) * (P[..., 1] - p0[..., 1]) - (p1[..., 1] - p0[..., 1]) * (P[..., 0] - p0[..., 0])
+
+    def seg_dist2(p0, p1):
+        ev, dv = p1 - p0, P - p0
+        t = ((ev * dv).sum(-1) / (ev * ev).sum(-1)).clamp(0, 1)
+        return ((dv - t[..., None] * ev) ** 2).sum(-1)
+
+    area2 = edge_fn(corner[0], corner[1]) + edge_fn(corner[1], corner[2]) + edge_fn(corner[2], corner[0])
+    b0 = edge_fn(corner[1], corner[2]) / area2
+    b1 = edge_fn(corner[2], corner[0]) / area2
+    b2 = edge_fn(corner[0], corner[1]) / area2
+    bary = torch.stack([b0, b1, b2], -1)  # [B, F, H, W, 3]
+    inside = (b0 >= 0) & (b1 >= 0) & (b2 >= 0)
+    dist2 = torch.minimum(torch.minimum(seg_dist2(corner[0], corner[1]), seg_dist2(corner[1], corner[2])),
+                          seg_dist2(corner[2], corner[0]))
+    face_ok = (tri_w > s.near).all(-1)  # [B, F]
+    e0, e1 = tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]
+    signed = e0[..., 0] * e1[..., 1] - e0[..., 1] * e1[..., 0]
+    face_ok &= signed.abs() > 1e-12
+    if s.cull_backfaces:
+        face_ok &= signed < 0
+    reached = (inside | (dist2 < cut2)) & face_ok[..., None, None]
+    sign = inside.to(dtype) * 2 - 1
+    D = torch.sigmoid(sign * dist2 / sigma_px) * reached  # [B, F, H, W]
+    mask = 1 - torch.prod(1 - D, dim=1)  # [B, H, W]  (SoftRas eq. 4, literally)
+
+    bc = bary.clamp(0, 1)
+    bc = bc / bc.sum(-1, keepdim=True)
+    q = bc / tri_w[:, :, None, None, :]
+    depth = 1 / q.sum(-1)  # [B, F, H, W]
+    bp = q * depth[..., None]
+    value = torch.einsum("bfhwk,bfkc->bfhwc", bp, attr)
+    z = (s.far - depth) / (s.far - s.near)
+    z = torch.where(reached, z, torch.full_like(z, -1e30))
+    z_bg = torch.full_like(z[:, :1], s.background_eps if s.aggregation == "softras" else -1e30)
+    z_max = torch.cat([z, z_bg], 1).amax(1, keepdim=True).detach()
+    u = D * torch.exp((z - z_max) / s.gamma)  # [B, F, H, W]
+    bg = torch.as_tensor(background, dtype=dtype, device=device).reshape(-1)
+    bg = bg.expand(attr.shape[-1]) if bg.numel() == 1 else bg
+    bg = bg.reshape(-1, 1, 1, attr.shape[-1])
+    den = u.sum(1)
+    fg = (u[..., None] * value).sum(1) / den.clamp_min(1e-30)[..., None]
+    depth_img = (u * depth).sum(1) / den.clamp_min(1e-30)
+    if s.aggregation == "alpha":
+        image = mask[..., None] * fg + (1 - mask[..., None]) * bg
+    else:
+        w_bg = torch.exp((s.background_eps - z_max[:, 0]) / s.gamma)
+        image = ((u[..., None] * value).sum(1) + w_bg[..., None] * bg) / (den + w_bg)[..., None]
+    return SoftRasterOutput(image=image, mask=mask, depth=depth_img)
+
+
+class SoftRasterizer:
+    """Callable wrapper: ``SoftRasterizer(settings)(vertices, faces, attributes, cameras, background)``."""
+
+    def __init__(self, settings: SoftRasterSettings | None = None):
+        self.settings = settings or SoftRasterSettings()
+
+    def __call__(self, vertices, faces, attributes, cameras, background=0.0) -> SoftRasterOutput:
+        return soft_rasterize(vertices, faces, attributes, cameras, self.settings, background)

@@ -1,0 +1,146 @@
+"""Soft rasterizer: the binned renderer against the dense reference, gradcheck, a sphere's silhouette."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from meshfusion.cameras import Cameras
+from meshfusion.render.soft_rasterizer import (
+    SoftRasterSettings,
+    SoftRasterizer,
+    soft_rasterize,
+    soft_rasterize_reference,
+)
+
+CAMS = Cameras.from_lists([30.0, 200.0], [20.0, -5.0], [2.3, 2.1])
+
+
+def three_triangles(dtype=torch.float64):
+    """Three overlapping triangles in front of the origin, with random per-vertex colours."""
+    g = torch.Generator().manual_seed(1)
+    verts = (torch.rand(9, 3, generator=g, dtype=dtype) - 0.5) * 1.2
+    faces = torch.arange(9).reshape(3, 3)
+    colours = torch.rand(9, 3, generator=g, dtype=dtype)
+    return verts, faces, colours
+
+
+@pytest.mark.parametrize("aggregation", ["alpha", "softras"])
+@pytest.mark.parametrize("cull", [False, True])
+@pytest.mark.parametrize("sigma", [1e-4, 3e-3])
+def test_binned_matches_dense_reference(aggregation, cull, sigma):
+    verts, faces, colours = three_triangles()
+    s = SoftRasterSettings(image_size=16, sigma=sigma, gamma=1e-2, aggregation=aggregation, cull_backfaces=cull)
+    bg = torch.tensor([0.2, 0.3, 0.4], dtype=torch.float64)
+    fast = soft_rasterize(verts, faces, colours, CAMS, s, background=bg)
+    ref = soft_rasterize_reference(verts, faces, colours, CAMS, s, background=bg)
+    assert fast.image.shape == (2, 16, 16, 3) and fast.mask.shape == (2, 16, 16) and fast.depth.shape == (2, 16, 16)
+    assert ref.mask.sum() > 5, "the triangles are on screen"
+    torch.testing.assert_close(fast.mask, ref.mask, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fast.image, ref.image, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fast.depth, ref.depth, rtol=0, atol=1e-10)
+    assert torch.all((fast.mask >= 0) & (fast.mask <= 1))
+
+
+def test_per_view_attributes_and_background_per_view():
+    verts, faces, colours = three_triangles()
+    per_view = torch.stack([colours, 1 - colours])  # [B, V, C]
+    bg = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], dtype=torch.float64)
+    s = SoftRasterSettings(image_size=12, sigma=1e-3, gamma=1e-2)
+    fast = soft_rasterize(verts, faces, per_view, CAMS, s, background=bg)
+    ref = soft_rasterize_reference(verts, faces, per_view, CAMS, s, background=bg)
+    torch.testing.assert_close(fast.image, ref.image, rtol=0, atol=1e-12)
+    far = fast.mask < 1e-9  # untouched pixels show their view's background
+    assert far.any()
+    assert torch.all(fast.image[0][far[0]] == 0) and torch.all(fast.image[1][far[1]] == 1)
+
+
+def test_gradcheck_vertices_and_attributes():
+    verts, faces, colours = three_triangles()
+    s = SoftRasterSettings(image_size=8, sigma=2e-2, gamma=5e-2)
+    cams = Cameras.from_lists([30.0], [20.0], [2.3])
+
+    def f(v, c):
+        out = soft_rasterize(v, faces, c, cams, s, background=0.5)
+        return out.image, out.mask, out.depth
+
+    assert torch.autograd.gradcheck(f, (verts.clone().requires_grad_(True), colours.clone().requires_grad_(True)),
+                                    eps=1e-6, atol=1e-5)
+
+
+def test_gradcheck_softras_aggregation():
+    verts, faces, colours = three_triangles()
+    s = SoftRasterSettings(image_size=8, sigma=2e-2, gamma=5e-2, aggregation="softras", background_eps=0.5)
+    cams = Cameras.from_lists([200.0], [-5.0], [2.1])
+
+    def f(v, c):
+        return soft_rasterize(v, faces, c, cams, s, background=0.5).image
+
+    assert torch.autograd.gradcheck(f, (verts.clone().requires_grad_(True), colours.clone().requires_grad_(True)),
+                                    eps=1e-6, atol=1e-5)
+
+
+def icosphere(radius: float, subdivisions: int):
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return torch.tensor(m.vertices, dtype=torch.float32), torch.tensor(m.faces, dtype=torch.int64)
+
+
+@pytest.mark.parametrize("cull", [False, True])
+def test_sphere_mask_area_matches_the_analytic_projection(cull):
+    r, d, size = 0.5, 2.3, 64
+    verts, faces = icosphere(r, 4)
+    cams = Cameras.from_lists([0.0], [0.0], [d])
+    # Tiny sigma: SoftRas leaves a soft seam of width ~sqrt(sigma) along every edge (two faces at
+    # D = 0.5 give A = 0.75 there), which would bias the area with back faces culled.
+    s = SoftRasterSettings(image_size=size, sigma=1e-8, cull_backfaces=cull)
+    out = soft_rasterize(verts, faces, torch.ones_like(verts), cams, s)
+    # A sphere seen from distance d subtends a cone of half-angle asin(r/d): a disc on the image
+    # of radius tan(asin(r/d)) / tan(fov/2) in NDC.
+    radius_px = math.tan(math.asin(r / d)) / math.tan(math.radians(20.0)) * size / 2
+    assert out.mask.sum().item() == pytest.approx(math.pi * radius_px**2, rel=0.03)
+    assert out.mask[0, size // 2, size // 2] > 0.999 and out.mask[0, 0, 0] == 0
+    assert out.depth[0, size // 2, size // 2].item() == pytest.approx(d - r, abs=0.01)
+    img = out.image[0, size // 2, size // 2]
+    torch.testing.assert_close(img, torch.ones(3))
+
+
+def test_image_row_zero_is_the_top_and_depth_order_wins():
+    # Two triangles facing +z: red nearer the camera (on +z), green behind; both in the upper half.
+    verts = torch.tensor([[-0.5, 0.1, 0.2], [0.5, 0.1, 0.2], [0.0, 0.6, 0.2],
+                          [-0.6, 0.05, -0.2], [0.6, 0.05, -0.2], [0.0, 0.7, -0.2]])
+    faces = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    colours = torch.tensor([[1.0, 0, 0]] * 3 + [[0, 1.0, 0]] * 3)
+    cams = Cameras.from_lists([0.0], [0.0], [2.3])
+    render = SoftRasterizer(SoftRasterSettings(image_size=32))
+    out = render(verts, faces, colours, cams, background=0.0)
+    assert out.mask[0, :16].sum() > 20 and out.mask[0, 17:].sum() == 0
+    red_only = render(verts, faces[:1], colours, cams).mask[0] > 0.99
+    green_only = (render(verts, faces[1:], colours, cams).mask[0] > 0.99) & ~red_only
+    assert red_only.sum() > 10 and green_only.sum() > 10
+    assert torch.all(out.image[0][red_only][:, 0] > 0.99), "the nearer (red) triangle shows"
+    assert torch.all(out.image[0][green_only][:, 1] > 0.99)
+
+
+def test_triangles_behind_the_near_plane_are_dropped():
+    verts = torch.tensor([[-0.5, -0.5, 2.5], [0.5, -0.5, 2.5], [0.0, 0.5, 2.5]])  # behind a camera at z = 2.3
+    cams = Cameras.from_lists([0.0], [0.0], [2.3])
+    out = soft_rasterize(verts, torch.tensor([[0, 1, 2]]), torch.ones(3, 1), cams)
+    assert out.mask.abs().sum() == 0 and torch.isfinite(out.image).all()
+
+
+def test_offscreen_faces_change_nothing():
+    # Off-screen faces are dropped by the bounding-box binning: the image is unchanged.
+    verts, faces, colours = three_triangles(torch.float32)
+    off = torch.tensor([[50.0, 50.0, 0.0], [51.0, 50.0, 0.0], [50.0, 51.0, 0.0]]).repeat(1000, 1)
+    all_verts = torch.cat([verts, off])
+    all_faces = torch.cat([faces, torch.arange(3000).reshape(1000, 3) + 9])
+    all_cols = torch.cat([colours, torch.rand(3000, 3)])
+    s = SoftRasterSettings(image_size=16, sigma=1e-3)
+    a = soft_rasterize(verts, faces, colours, CAMS, s)
+    b = soft_rasterize(all_verts, all_faces, all_cols, CAMS, s)
+    torch.testing.assert_close(a.image, b.image)
+    torch.testing.assert_close(a.mask, b.mask)
