@@ -5,22 +5,7 @@ import json
 import numpy as np
 import pytest
 import torch
-
-from meshfusion.priors.toy_model import ToyDiffusionModel
-from meshfusion.priors.training import export_weights
-
-
-@pytest.fixture(scope="module")
-def prior_env(tmp_path_factory):
-    """A prior with random weights (fast, deterministic); the shipped one is used when it exists."""
-    from meshfusion.priors.toy import DEFAULT_WEIGHTS
-
-    if DEFAULT_WEIGHTS.exists():
-        return {}
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("prior") / "toy_prior.safetensors"
-    export_weights(ToyDiffusionModel(), path, {"test": True})
-    return {"MESHFUSION_TOY_PRIOR": str(path)}
+from prior_fixture import prior_env  # noqa: F401  (fixture)
 
 
 def run(tmp_path, prior_env, *extra, out="run"):

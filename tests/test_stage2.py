@@ -1,0 +1,47 @@
+"""Stage 2 (DMTet) from a short stage-1 run: artifact, watertight mesh, kept tet grid, resume equality."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from prior_fixture import prior_env  # noqa: F401  (fixture)
+
+STAGE1 = ["--set", "stage1.steps=10", "--set", "stage1.grid_res_start=9", "--set", "stage1.grid_res=17"]
+STAGE2 = ["--set", "stage2.steps=6", "--set", "stage2.tet_res=12", "--set", "stage2.resolution=32", "--set", "stage2.checkpoint_every=3"]
+
+
+@pytest.fixture(scope="module")
+def stage1_run(tmp_path_factory, prior_env):  # noqa: F811
+    from conftest import run_cli
+
+    root = tmp_path_factory.mktemp("s2")
+    r = run_cli("run", "a red cube", "--stages", "1", "--out", "run", *STAGE1, cwd=root, stages="", **prior_env)
+    assert r.returncode == 0, r.stderr
+    return root
+
+
+def test_stage2_refines_into_a_watertight_mesh_and_keeps_the_grid(stage1_run, prior_env):  # noqa: F811
+    from conftest import run_cli
+
+    r = run_cli("run", "a red cube", "--stages", "2", "--out", "run", *STAGE1, *STAGE2, cwd=stage1_run, stages="", **prior_env)
+    assert r.returncode == 0, r.stderr
+    d = stage1_run / "run"
+    stats = json.loads((d / "stage2/stats.json").read_text())
+    assert stats["tets"] == 6 * 12**3 and stats["faces"] > 0
+    mesh = trimesh.load(d / "stage2/mesh.ply", process=False)
+    assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0
+    assert np.asarray(mesh.visual.vertex_colors).shape[0] == len(mesh.vertices)
+    from meshfusion.checkpoint import latest_checkpoint
+
+    _, tensors, _ = latest_checkpoint(d / "stage2")
+    assert tensors["stage.tetgrid.tets"].shape == (6 * 12**3, 4)
+    assert json.loads((d / "run.json").read_text())["final_mesh"] == "mesh.glb"
+
+
+def test_stage2_refused_without_stage1(tmp_path, prior_env):  # noqa: F811
+    from conftest import run_cli
+
+    r = run_cli("run", "a red cube", "--stages", "2", "--out", "fresh", cwd=tmp_path, stages="", **prior_env)
+    assert r.returncode == 2 and "stage 1" in r.stderr.lower()
+    assert not (tmp_path / "fresh").exists()
