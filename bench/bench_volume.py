@@ -5,6 +5,11 @@ Fields: the initial density blob (the slowest case: most of the cube is occupied
 of radius 0.5 (what a converged object looks like). Cameras as toyworld.md; the backward pass
 propagates a random image-space gradient (what SDS hands back).
 
+Columns: wall-clock median and minimum over the repeats, and the minimum process CPU time
+(with one thread, the better estimate of an unloaded machine's wall time when other jobs share
+the cores); "skipped" is the fraction of the pixels × samples whose density was never
+interpolated in the differentiable pass, "shaded" the fraction whose albedo/normal was.
+
 Usage: OMP_NUM_THREADS=1 nice -n 10 .venv/bin/python bench/bench_volume.py [--threads 1] [--repeats 10] [--naive]
 """
 
@@ -62,7 +67,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"threads={args.threads} grid={args.resolution}^3 torch={torch.__version__}")
-    print(f"{'field':7s} {'shading':10s} {'mode':5s} {'B':>2s} {'size':>4s} {'S':>3s} {'median ms':>9s} {'min ms':>7s} {'skipped':>7s} {'shaded':>7s}")
+    print(f"{'field':7s} {'shading':10s} {'mode':5s} {'B':>2s} {'size':>4s} {'S':>3s} {'median ms':>9s} {'min ms':>7s} {'cpu ms':>7s} {'skipped':>7s} {'shaded':>7s}")
     modes = [True, False] if args.naive else [True]
     for kind in ("blob", "sphere"):
         field = make_field(kind, args.resolution)
@@ -74,14 +79,15 @@ def main() -> None:
                         cams = sample_cameras(b, gen)
                         for _ in range(2):  # warm-up
                             step(field, cams, size, 64, gen, shading, fast)
-                        times = []
+                        times, cpu = [], []
                         for _ in range(args.repeats):
-                            t0 = time.perf_counter()
+                            t0, c0 = time.perf_counter(), time.process_time()
                             out = step(field, cams, size, 64, gen, shading, fast)
                             times.append(time.perf_counter() - t0)
+                            cpu.append(time.process_time() - c0)
                         print(
                             f"{kind:7s} {shading:10s} {'fast' if fast else 'naive':5s} {b:2d} {size:4d} {64:3d} "
-                            f"{statistics.median(times) * 1e3:9.1f} {min(times) * 1e3:7.1f} "
+                            f"{statistics.median(times) * 1e3:9.1f} {min(times) * 1e3:7.1f} {min(cpu) * 1e3:7.1f} "
                             f"{out['skipped_fraction']:7.2f} {out['samples_shaded'] / out['samples_total']:7.2f}"
                         )
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
