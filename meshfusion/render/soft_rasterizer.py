@@ -115,8 +115,63 @@ def _reach(settings: SoftRasterSettings) -> tuple[float, float]:
     return sigma_px, sigma_px * logit_cut
 
 
-def soft_rasterize(
-    vertices: torch.Tensor,  # [V, 3] world space
+class _PairGeometry(torch.autograd.Function):
+    """Signed squared distance to the triangle boundary and barycentrics of each pair's pixel.
+
+    Inputs: ``xy`` [6, N] corner screen positions (x0 x1 x2 y0 y1 y2, differentiable),
+    ``consts`` [16, N] = (xy, ex, ey, 1/|e|², 1/(2 area)) of the same corners (detached, the
+    gradient flows through ``xy``), pixel centres ``cx``, ``cy`` [N]. Outputs ``signed_dist2`` [N]
+    (+ inside, - outside, pixels²) and raw ``bary`` [3, N].
+
+    A hand-written backward: autograd on the ~40 elementwise ops costs 2-3x the forward.
+    * distance: with ``q = (1 - t) a_k + t a_(k+1)`` the nearest point on the nearest edge k and
+      ``r = p - q``, ``d|r|²/da_k = -2 (1 - t) r`` and ``d|r|²/da_(k+1) = -2 t r`` (the ``dt`` term
+      vanishes: ``r ⊥ e`` for interior t, ``dt = 0`` when clamped).
+    * barycentrics: from ``p = Σ b_j a_j``, ``∂b_i/∂a_j = -b_j ∇_p b_i`` with
+      ``∇_p b_i = (-ey, ex)_(i+1) / (2 area)`` (the edge opposite corner i).
+    """
+
+    @staticmethod
+    def forward(ctx, xy, consts, cx, cy):
+        x, y = consts[0:3], consts[3:6]
+        ex, ey, inv_len2, inv_area2 = consts[6:9], consts[9:12], consts[12:15], consts[15]
+        dx, dy = cx - x, cy - y  # [3, N] pixel relative to each corner
+        cross = ex * dy - ey * dx  # [3, N] edge functions; corner k+2 is opposite edge k
+        bary = cross[[1, 2, 0]] * inv_area2  # [3, N]
+        inside = (bary >= 0).all(0)  # [N]
+        t = ((dx * ex + dy * ey) * inv_len2).clamp_(0, 1)  # [3, N] nearest point on each edge
+        rx = dx - t * ex
+        ry = dy - t * ey
+        d2 = rx * rx + ry * ry  # [3, N]
+        dist2, k = d2.min(0)  # [N] nearest edge
+        sign = inside.to(xy.dtype) * 2 - 1
+        kk = k[None]
+        ctx.save_for_backward(torch.gather(rx, 0, kk)[0], torch.gather(ry, 0, kk)[0], torch.gather(t, 0, kk)[0],
+                              k, sign, bary, ex, ey, inv_area2)
+        return sign * dist2, bary
+
+    @staticmethod
+    def backward(ctx, g_dist, g_bary):
+        rx, ry, t, k, sign, bary, ex, ey, inv_area2 = ctx.saved_tensors
+        n = rx.shape[0]
+        grad_x = torch.zeros(3, n, dtype=rx.dtype, device=rx.device)
+        grad_y = torch.zeros_like(grad_x)
+        if g_dist is not None:
+            weight = torch.zeros_like(grad_x)  # [3, N]: (1 - t) on corner k, t on corner k + 1
+            weight.scatter_(0, k[None], (1 - t)[None])
+            weight.scatter_add_(0, ((k + 1) % 3)[None], t[None])
+            gd = -2.0 * g_dist * sign
+            grad_x += weight * (gd * rx)
+            grad_y += weight * (gd * ry)
+        if g_bary is not None:
+            gx = -(g_bary * ey[[1, 2, 0]]).sum(0) * inv_area2  # [N] Σ_i g_i ∇b_i
+            gy = (g_bary * ex[[1, 2, 0]]).sum(0) * inv_area2
+            grad_x -= bary * gx
+            grad_y -= bary * gy
+        return torch.cat([grad_x, grad_y], 0), None, None, None
+
+
+def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
     faces: torch.Tensor,  # [F, 3] int64, counter-clockwise seen from outside
     attributes: torch.Tensor,  # [V, C] or [B, V, C]
     cameras,  # meshfusion.cameras.Cameras or world -> clip [B, 4, 4]
@@ -138,17 +193,18 @@ def soft_rasterize(
     attr = _face_attributes(attributes, faces, batch)  # [B, F, 3, C]
     n_chan = attr.shape[-1]
 
-    # --- per-face constants, one row per quantity (structure of arrays: every per-pair op below
-    # is a contiguous 1-D op; reductions over tiny [.., 3, 2] dims are several times slower)
-    x = [tri[..., k, 0].reshape(-1) for k in range(3)]  # 3 x [B*F]
-    y = [tri[..., k, 1].reshape(-1) for k in range(3)]
-    ex = [x[(k + 1) % 3] - x[k] for k in range(3)]  # edge k: corner k -> k + 1
-    ey = [y[(k + 1) % 3] - y[k] for k in range(3)]
-    inv_len2 = [1.0 / (ex[k] * ex[k] + ey[k] * ey[k]).clamp_min(1e-20) for k in range(3)]
-    area2 = ex[0] * ey[2].neg() - ey[0] * ex[2].neg()  # [B*F] 2 x signed area, y down
-    inv_area2 = 1.0 / torch.where(area2.abs() > 1e-12, area2, torch.ones_like(area2))
+    # --- per-face rows (structure of arrays: every per-pair op below is a contiguous 1-D op;
+    # reductions over tiny [.., 3, 2] dims are several times slower)
+    xy = tri.reshape(batch * n_faces, 3, 2).permute(2, 1, 0).reshape(6, -1)  # [6, B*F]: x0 x1 x2 y0 y1 y2
     w_safe = torch.where(tri_w > s.near, tri_w, torch.ones_like(tri_w))  # dropped faces: no inf in backward
-    inv_w = [1.0 / w_safe[..., k].reshape(-1) for k in range(3)]
+    inv_w = (1.0 / w_safe).reshape(batch * n_faces, 3).t()  # [3, B*F]
+    with torch.no_grad():  # constants of the pair geometry; _PairGeometry differentiates through them
+        fx, fy = xy[:3], xy[3:]
+        ex, ey = fx[[1, 2, 0]] - fx, fy[[1, 2, 0]] - fy  # [3, B*F] edge k: corner k -> k + 1
+        inv_len2 = 1.0 / (ex * ex + ey * ey).clamp_min(1e-20)
+        area2 = ex[0] * ey[1] - ey[0] * ex[1]  # [B*F] 2 x signed area, y down
+        inv_area2 = 1.0 / torch.where(area2.abs() > 1e-12, area2, torch.ones_like(area2))
+        consts = torch.cat([xy, ex, ey, inv_len2, inv_area2[None]], 0)  # [16, B*F]
 
     # --- candidate (pixel, triangle) pairs from dilated bounding boxes (integer work, no grad)
     with torch.no_grad():
@@ -169,40 +225,30 @@ def soft_rasterize(
         pair_face = torch.repeat_interleave(face_id, per_face)  # [N0] flat (b, f)
         start = torch.repeat_interleave(torch.cumsum(per_face, 0) - per_face, per_face)
         local = torch.arange(pair_face.shape[0], device=device) - start
-        nx = count[pair_face, 0]
-        px = first[pair_face, 0] + local % nx
-        py = first[pair_face, 1] + local // nx
-        # Drop candidates farther than the reach outside one of the edge lines (the bounding box
+        box = torch.cat([first, count[:, :1]], 1)[pair_face]  # [N0, 3]: first x, first y, width
+        px = box[:, 0] + local % box[:, 2]
+        py = box[:, 1] + local // box[:, 2]
+        # Drop candidates farther than the reach outside one of the edge lines (the bounding-box
         # corners of slanted triangles): about half of them for small triangles.
+        c0 = consts.index_select(1, pair_face)  # [16, N0]
         cx, cy = px.to(dtype) + 0.5, py.to(dtype) + 0.5
-        orient = torch.sign(area2)[pair_face]
-        near_all = torch.ones_like(cx, dtype=torch.bool)
-        for k in range(3):
-            fx, fy = x[k][pair_face], y[k][pair_face]
-            line = (ex[k][pair_face] * (cy - fy) - ey[k][pair_face] * (cx - fx)) * orient
-            near_all &= line * line.abs() * inv_len2[k][pair_face] > -cut2  # signed dist² > -reach²
+        line = (c0[6:9] * (cy - c0[3:6]) - c0[9:12] * (cx - c0[0:3])) * torch.sign(c0[15])  # [3, N0] inside > 0
+        near_all = (line * line.abs() * c0[12:15] > -cut2).all(0)  # signed distance² > -reach²
         sel = near_all.nonzero()[:, 0]
-        pair_bf, px, py = pair_face[sel], px[sel], py[sel]  # [N]
+        pair_bf, px, py, c = pair_face[sel], px[sel], py[sel], c0[:, sel]  # [N], [16, N]
         pixel = (pair_bf // n_faces) * (size * size) + py * size + px  # [N] flat (b, y, x)
-        cx, cy = px.to(dtype) + 0.5, py.to(dtype) + 0.5
+        cx, cy = cx[sel], cy[sel]
 
-    # --- per-pair geometry (differentiable): one gather of all per-face rows
+    # --- per-pair geometry (differentiable): one gather of the rows that carry gradients
     attr_rows = attr.reshape(batch * n_faces, 3 * n_chan).t()  # [3C, B*F]
-    rows = torch.cat([torch.stack(x + y + ex + ey + inv_len2 + inv_w + [inv_area2]), attr_rows], 0)
-    g = rows.index_select(1, pair_bf)  # [19 + 3C, N]
-    gx, gy, gex, gey, gil, giw = g[0:3], g[3:6], g[6:9], g[9:12], g[12:15], g[15:18]
-    g_ia = g[18]
-    dx = cx - gx  # [3, N] pixel relative to each corner
-    dy = cy - gy
-    cross = gex * dy - gey * dx  # [3, N] edge functions; corner k+2 is opposite edge k
-    bary = cross[[1, 2, 0]] * g_ia  # [3, N]
-    inside = (bary >= 0).all(0)  # [N]
-    t = ((dx * gex + dy * gey) * gil).clamp(0, 1)  # [3, N] nearest point on each edge segment
-    rx = dx - t * gex
-    ry = dy - t * gey
-    dist2 = (rx * rx + ry * ry).amin(0)  # [N] squared distance to the boundary, pixels²
-    reached = inside | (dist2 < cut2)
-    logit = torch.where(inside, dist2, -dist2) / sigma_px  # [N]
+    g = torch.cat([xy, inv_w, attr_rows], 0).index_select(1, pair_bf)  # [9 + 3C, N]
+    g_xy, giw, g_attr = torch.split(g, [6, 3, 3 * n_chan], dim=0)
+    signed_dist2, bary = _PairGeometry.apply(g_xy, c, cx, cy)  # [N] (+ inside), [3, N]
+    with torch.no_grad():
+        inside = signed_dist2 > 0
+        inside |= (bary >= 0).all(0)  # on an edge: distance 0 counts as inside
+        reached = inside | (signed_dist2 > -cut2)
+    logit = signed_dist2 / sigma_px  # [N]
     coverage = torch.where(reached, torch.sigmoid(logit), torch.zeros_like(logit))  # [N] D_j(p)
     log_uncovered = torch.where(reached, -F.softplus(logit), torch.zeros_like(logit))  # [N] log(1 - D)
 
@@ -211,7 +257,7 @@ def soft_rasterize(
     q_sum = q.sum(0)  # [N]
     depth = bc.sum(0) / q_sum  # [N] view depth (bc normalised to sum 1)
     bp = q / q_sum  # [3, N]
-    attr_k = g[19:].reshape(3, n_chan, -1)  # [3, C, N]
+    attr_k = g_attr.reshape(3, n_chan, -1)  # [3, C, N]
     value = (bp[:, None] * attr_k).sum(0).t()  # [N, C]
     z = (s.far - depth) / (s.far - s.near)  # [N] larger = closer
 

@@ -1,0 +1,140 @@
+"""Benchmark of meshfusion.render.soft_rasterizer: forward + backward time against faces and resolution.
+
+Run: ``OMP_NUM_THREADS=2 .venv/bin/python bench/bench_rasterizer.py [--quick] [--out DIR]``.
+The mesh is a UV sphere (radius 0.5, the toy world's) with about the requested
+number of faces, seen by one toy-world camera at distance 2.3 (it covers ~28% of the image).
+Times: the fastest repeat (forward + backward) and the median; on a shared machine the minimum
+estimates the uncontended cost.
+Writes ``DIR/bench_rasterizer.md`` (table) and ``DIR/bench_rasterizer.png`` (chart, if
+matplotlib is importable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from meshfusion.cameras import Cameras  # noqa: E402
+from meshfusion.render.soft_rasterizer import SoftRasterSettings, soft_rasterize  # noqa: E402
+
+
+def uv_sphere(target_faces: int, radius: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
+    """A closed UV sphere with about ``target_faces`` triangles, wound counter-clockwise outward.
+
+    ``n`` latitude bands and ``2n`` longitudes: two pole fans and ``n - 2`` bands of quads give
+    ``4 n (n - 1)`` faces.
+    """
+    n = max(3, int(round(0.5 * (1 + np.sqrt(1 + target_faces)))))
+    m = 2 * n
+    theta = np.pi * np.arange(1, n) / n  # ring polar angles, [n - 1]
+    phi = 2 * np.pi * np.arange(m) / m
+    ring = np.stack([np.sin(theta)[:, None] * np.cos(phi), np.cos(theta)[:, None].repeat(m, 1),
+                     np.sin(theta)[:, None] * np.sin(phi)], -1).reshape(-1, 3)  # y up
+    verts = np.concatenate([[[0, 1, 0]], ring, [[0, -1, 0]]]) * radius
+    idx = lambda r, c: 1 + r * m + (c % m)  # noqa: E731
+    faces = [[0, idx(0, c + 1), idx(0, c)] for c in range(m)]
+    for r in range(n - 2):
+        for c in range(m):
+            a, b, cc, d = idx(r, c), idx(r, c + 1), idx(r + 1, c + 1), idx(r + 1, c)
+            faces += [[a, b, cc], [a, cc, d]]
+    south = len(verts) - 1
+    faces += [[south, idx(n - 2, c), idx(n - 2, c + 1)] for c in range(m)]
+    return torch.tensor(verts, dtype=torch.float32), torch.tensor(faces, dtype=torch.int64)
+
+
+def time_step(v, f, size: int, cull: bool, repeats: int) -> tuple[float, float, float]:
+    """Forward and backward ms of the fastest repeat, and the median forward + backward ms.
+
+    The minimum is the estimate of the uncontended cost on a shared machine; the median is shown too.
+    """
+    cams = Cameras.from_lists([30.0], [20.0], [2.3])
+    settings = SoftRasterSettings(image_size=size, cull_backfaces=cull)
+    col = torch.rand(v.shape[0], 3)
+    verts = v.clone().requires_grad_(True)
+    fwd, bwd = [], []
+    for i in range(repeats + 1):
+        t0 = time.perf_counter()
+        out = soft_rasterize(verts, f, col, cams, settings, background=0.5)
+        t1 = time.perf_counter()
+        (out.image.mean() + out.mask.mean()).backward()
+        t2 = time.perf_counter()
+        verts.grad = None
+        if i >= 1:  # the first call warms up
+            fwd.append((t1 - t0) * 1e3)
+            bwd.append((t2 - t1) * 1e3)
+    best = min(range(len(fwd)), key=lambda j: fwd[j] + bwd[j])
+    return fwd[best], bwd[best], statistics.median([a + b for a, b in zip(fwd, bwd)])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
+    ap.add_argument("--out", default="bench_out", help="output folder")
+    args = ap.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    face_counts = [1_000, 5_000, 20_000, 100_000] if args.quick else [1_000, 2_000, 5_000, 10_000, 20_000, 50_000, 100_000]
+    sizes = [32, 64, 128, 256]
+    repeats = 5 if args.quick else 11
+
+    load = os.getloadavg()[0]
+    lines = [f"# Soft rasterizer: forward + backward, ms: min of {repeats} (fwd+bwd) / median", "",
+             f"torch threads = {threads}, {os.cpu_count()} CPUs, load average at start {load:.1f}; "
+             "UV sphere r = 0.5 at distance 2.3, sigma = 1e-4, gamma = 1e-4, one view.", ""]
+    results = {}
+    for cull in (False, True):
+        lines += [f"## cull_backfaces = {cull}", "", "| faces | " + " | ".join(f"{s}²" for s in sizes) + " |",
+                  "|---|" + "---|" * len(sizes)]
+        for n in face_counts:
+            v, f = uv_sphere(n)
+            row = []
+            for size in sizes:
+                fw, bw, med = time_step(v, f, size, cull, repeats)
+                results[(cull, f.shape[0], size)] = (fw, bw)
+                row.append(f"{fw + bw:.1f} ({fw:.1f}+{bw:.1f}) / {med:.1f}")
+                print(f"cull={cull} faces={f.shape[0]} size={size}: fwd {fw:.1f} ms, bwd {bw:.1f} ms, median {med:.1f}", flush=True)
+            lines.append(f"| {f.shape[0]} | " + " | ".join(row) + " |")
+        lines.append("")
+    (out / "bench_rasterizer.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not installed: no chart")
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)
+    for ax, cull in zip(axes, (False, True)):
+        for size in sizes:
+            keys = sorted(k for k in results if k[0] == cull and k[2] == size)
+            ax.plot([k[1] for k in keys], [sum(results[k]) for k in keys], marker="o", label=f"{size}×{size}")
+        ax.axhline(30, color="grey", ls="--", lw=1, label="30 ms target (20k, 64²)")
+        ax.axvline(20_000, color="grey", ls=":", lw=1)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("faces")
+        ax.set_title(f"cull_backfaces={cull}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel(f"forward + backward, ms (min of {repeats}, {threads} threads)")
+    axes[1].legend()
+    fig.suptitle("meshfusion soft rasterizer (pure torch, CPU)")
+    fig.tight_layout()
+    fig.savefig(out / "bench_rasterizer.png", dpi=110)
+    print(f"wrote {out / 'bench_rasterizer.png'}")
+
+
+if __name__ == "__main__":
+    main()
