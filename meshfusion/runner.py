@@ -522,6 +522,10 @@ def execute(
     logger = open_run_logger(run_dir)
     session = _Session(run_dir=run_dir, record=record, config=config, logger=logger, flag=_SignalFlag(), echo=echo)
     final: Path | None = None
+    threads_before = torch.get_num_threads()
+    wanted = getattr(config, "threads", None)
+    if wanted:
+        torch.set_num_threads(int(wanted))  # results are reproducible for a fixed thread count
     threads = torch.get_num_threads()
     if record.setdefault("torch_threads", threads) != threads:
         msg = (f"warning: this run was made with {record['torch_threads']} torch threads, now {threads}; "
@@ -545,4 +549,5 @@ def execute(
                 final = run_dir / "mesh.glb"
     finally:
         close_run_logger(logger)
+        torch.set_num_threads(threads_before)
     return final

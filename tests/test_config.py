@@ -14,13 +14,23 @@ from meshfusion.config import (
 from meshfusion.errors import UserError
 
 
-def test_seed_defaults():
+def test_fields_the_stages_and_runner_rely_on():
+    """The values are tuned by the stage authors; the names and types are the contract."""
+    expected = {
+        "seed": int, "device": str, "prior": str,
+        "stage1.steps": int, "stage1.resolution": int, "stage1.grid_res": int, "stage1.views_per_step": int,
+        "stage1.lr": float, "stage1.guidance_scale": float, "stage1.t_min": float, "stage1.t_max": float,
+        "stage1.view_prompts": bool, "stage1.checkpoint_every": int,
+        "stage2.steps": int, "stage2.resolution": int, "stage2.tet_res": int, "stage2.lr": float,
+        "stage2.guidance_scale": float, "stage2.checkpoint_every": int,
+        "stage3.max_error": float, "stage3.min_component_fraction": float,
+    }
+    fields_ = flat_fields()
+    for key, tp in expected.items():
+        assert fields_[key][0] is tp, key
+    assert fields_["stage3.max_faces"][0] == (int | None)
     cfg = RunConfig()
-    assert (cfg.seed, cfg.device, cfg.prior) == (0, "cpu", "toy")
-    assert (cfg.stage1.steps, cfg.stage1.resolution, cfg.stage1.grid_res, cfg.stage1.views_per_step) == (1000, 32, 32, 4)
-    assert (cfg.stage1.lr, cfg.stage1.guidance_scale, cfg.stage1.t_min, cfg.stage1.t_max) == (0.03, 20.0, 0.2, 0.98)
-    assert cfg.stage1.view_prompts is True and cfg.stage1.checkpoint_every == 100
-    assert (cfg.stage2.steps, cfg.stage2.resolution, cfg.stage2.tet_grid, cfg.stage2.tet_res) == (500, 64, "regular", 48)
+    assert (cfg.seed, cfg.device, cfg.prior, cfg.stage2.tet_grid) == (0, "cpu", "toy", "regular")
     assert (cfg.stage3.max_error, cfg.stage3.max_faces, cfg.stage3.min_component_fraction) == (0.005, None, 0.02)
 
 
@@ -39,7 +49,8 @@ def test_default_yaml_equals_dataclass_defaults():
 def test_presets():
     fast, quality = load_config("fast", None, []), load_config("quality", None, [])
     assert (fast.stage1.steps, fast.stage2.steps) == (300, 150)
-    assert quality.stage1.steps > 1000 and quality.stage2.steps > 500
+    default = RunConfig()
+    assert quality.stage1.steps > default.stage1.steps and quality.stage2.steps > default.stage2.steps
     for path in CONFIGS_DIR.glob("*.yaml"):
         assert len(path.read_text().splitlines()) < 40, f"{path.name} should be a short override file"
         config_from_dict(yaml.safe_load(path.read_text()) or {}, str(path))  # every preset validates

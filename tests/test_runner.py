@@ -171,7 +171,9 @@ def test_checkpoint_holds_config_step_rng_and_no_pickle(baseline):
     assert meta["config"]["stage1"]["steps"] == 40
     assert {"runner.rng.torch", "runner.rng.generator", "runner.rng.numpy"} <= set(tensors)
     assert "stage.params.offsets" in tensors and "stage.optim.0.exp_avg" in tensors
-    assert meta["stage_meta"]["optim"]["param_groups"][0]["lr"] == 0.03
+    from meshfusion.config import RunConfig
+
+    assert meta["stage_meta"]["optim"]["param_groups"][0]["lr"] == RunConfig().stage1.lr
 
 
 def test_real_stage3_cleans_the_stage1_mesh(in_process, tmp_path, monkeypatch):
