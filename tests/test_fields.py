@@ -85,6 +85,9 @@ def test_occupancy_is_conservative_and_exact_at_cell_level():
     sigma = field.density_at(x)
     occ = field.occupied_at_normalized(x / field.bound)
     assert bool(occ[sigma >= 1.0].all())
+    # The renderer's per-axis lookup agrees with the point lookup.
+    u = (x / field.bound + 1.0) * 0.5 * (field.resolution - 1)
+    assert torch.equal(field.occupied_cells_xyz(u[:, 0], u[:, 1], u[:, 2]), occ)
     # An empty cell is one whose 8 corners are all below the threshold.
     raw = field.density.detach()[0, 0]
     k, j, i = (~field.occupancy).nonzero()[0].tolist()

@@ -236,6 +236,14 @@ class VoxelField(torch.nn.Module):
         strides = torch.tensor([1.0, float(n), float(n * n)], device=u.device, dtype=u.dtype)
         return self.occupancy.view(-1)[(cell @ strides).long()]
 
+    def occupied_cells_xyz(self, ux: torch.Tensor, uy: torch.Tensor, uz: torch.Tensor) -> torch.Tensor:
+        """``occupied_cells`` with the cell-unit coordinates given per axis (same shapes) -> bool, that shape."""
+        n = self.resolution - 1
+        hi = n - 1e-3
+        flat = ux.clamp(0.0, hi).floor_()
+        flat.add_(uy.clamp(0.0, hi).floor_(), alpha=n).add_(uz.clamp(0.0, hi).floor_(), alpha=n * n)
+        return self.occupancy.view(-1).index_select(0, flat.view(-1).long()).view(ux.shape)
+
     def occupied_at_normalized(self, g: torch.Tensor) -> torch.Tensor:
         """Occupancy of the cells holding points g [..., 3] (world / bound, in [-1, 1]) -> bool [...]."""
         u = (g.reshape(-1, 3) + 1.0) * (0.5 * (self.resolution - 1))

@@ -168,14 +168,16 @@ def render_rays(
     to_cell = 0.5 * n / bound
     o_c = (origins.index_select(0, ray_idx) + bound) * to_cell  # [Nh, 3]
     d_c = dirs.index_select(0, ray_idx) * to_cell
-    u = torch.addcmul(o_c[:, None, :], t[..., None], d_c[:, None, :]).view(-1, 3)  # [Nh·S, 3]
+    # One [Nh, S] tensor per axis: broadcasting a per-ray column is fast, a trailing dim of 3 is not.
+    ux, uy, uz = (torch.addcmul(o_c[:, a : a + 1], t, d_c[:, a : a + 1]) for a in range(3))  # [Nh, S] each
 
     # Everything below is packed: one entry per sample that is evaluated, ordered by ray.
     if skip_empty:
-        idx = field.occupied_cells(u).nonzero().squeeze(1)  # [K0] flat index into Nh·S
+        idx = field.occupied_cells_xyz(ux, uy, uz).view(-1).nonzero().squeeze(1)  # [K0] flat index into Nh·S
     else:
         idx = torch.arange(nh * s, device=device)
-    g = u.index_select(0, idx).mul_(2.0 / n).sub_(1.0)  # [K0, 3] grid_sample coordinates
+    g = torch.stack([c.view(-1).index_select(0, idx) for c in (ux, uy, uz)], dim=-1)  # [K0, 3]
+    g = g.mul_(2.0 / n).sub_(1.0)  # grid_sample coordinates
     grad_on = torch.is_grad_enabled() and field.density.requires_grad
     if early_stop > 0 and grad_on and idx.numel() > 0:
         # No-grad pass: drop the samples behind the point where the transmittance < early_stop.
