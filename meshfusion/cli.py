@@ -76,6 +76,15 @@ def _load_modules(numbers: Sequence[int]) -> dict[int, Any]:
     return {n: stages.load_stage_module(n) for n in numbers}
 
 
+def _preflight(modules: dict[int, Any], config, prompt: str) -> None:
+    """A stage module's optional ``preflight(config, prompt)`` raises UserError for input it will
+    refuse (missing weights, say), so that the refusal comes before anything is written."""
+    for module in modules.values():
+        check = getattr(module, "preflight", None)
+        if check is not None:
+            check(config, prompt)
+
+
 def _resolve_config(args: argparse.Namespace):
     from meshfusion.config import load_config
 
@@ -150,6 +159,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config = config_from_dict(merged)
 
     modules = _load_modules(requested)
+    _preflight(modules, config, prompt)
     done = rf.done_stages(existing) if existing is not None else set()
     inputs = {n: tuple(m.INPUTS) for n, m in modules.items()}
     plan = _plan(requested, done, inputs, lambda st: f'meshfusion run "{prompt}" --stages {st} --out {out}')
@@ -221,6 +231,7 @@ def cmd_resume(args: argparse.Namespace) -> int:
         return EXIT_OK
     _check_device(config.device)
     modules = _load_modules(remaining)
+    _preflight(modules, config, record["prompt"])
     prompt = record["prompt"]
     plan = _plan(remaining, done, {n: tuple(m.INPUTS) for n, m in modules.items()},
                  lambda st: f'meshfusion run "{prompt}" --stages {st} --out {out}')

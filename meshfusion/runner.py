@@ -113,6 +113,9 @@ class StageModule(Protocol):
 
     def build(self, ctx: StageContext) -> Stage: ...
 
+    # Optional: ``def preflight(config: RunConfig, prompt: str) -> None`` raises UserError for input
+    # the stage would refuse (missing prior weights, say); the CLI calls it before creating DIR.
+
 
 class StageInterrupted(Exception):
     """SIGINT/SIGTERM arrived; the stage was checkpointed. The CLI exits with code 130."""

@@ -399,3 +399,21 @@ def test_prior_commands_call_the_integrators_functions(in_process, tmp_path, mon
                                "guidance": 5.0, "device": "cpu"}
     code, _, err = in_process("prior", "sample", "a red cube", "-n", "0")
     assert_one_line_error(code, err, "-n must be at least 1")
+
+
+def test_stage_preflight_refusal_comes_before_anything_is_written(in_process, tmp_path, monkeypatch):
+    import doubles.stage1_double as stage1
+    from meshfusion.errors import UserError
+
+    seen = []
+
+    def preflight(config, prompt):
+        seen.append((config.stage1.steps, prompt))
+        raise UserError("the prior's weights are missing")
+
+    monkeypatch.setattr(stage1, "preflight", preflight, raising=False)
+    before = snapshot(tmp_path)
+    code, _, err = in_process("run", "a red cube", "--stages", "1", "--set", "stage1.steps=7")
+    assert_one_line_error(code, err, "weights are missing")
+    assert seen == [(7, "a red cube")]
+    assert snapshot(tmp_path) == before
