@@ -237,7 +237,7 @@ def boundary_loops(faces: np.ndarray, n_vertices: int) -> list[list[int]]:
     return loops
 
 
-def _patch(loop: list[int], n_next_vertex: int) -> tuple[list[tuple[int, int, int]], list[tuple[int, float]], int]:
+def _patch(loop: list[int], n_next_vertex: int, diagonal_02_shorter: bool = True) -> tuple[list[tuple[int, int, int]], list[tuple[int, float]], int]:
     """Triangulate a hole: concentric rings shrinking towards a centre, zipped together.
 
     Returns (faces, new_vertices as (ring param source, shrink t) placeholders, n_new). The
@@ -249,8 +249,10 @@ def _patch(loop: list[int], n_next_vertex: int) -> tuple[list[tuple[int, int, in
     faces: list[tuple[int, int, int]] = []
     if n == 3:
         return [(outer[0], outer[1], outer[2])], [], 0
-    if n == 4:
-        return [(outer[0], outer[1], outer[2]), (outer[0], outer[2], outer[3])], [], 0
+    if n == 4:  # split along the shorter diagonal (restores a removed pair of triangles)
+        if diagonal_02_shorter:
+            return [(outer[0], outer[1], outer[2]), (outer[0], outer[2], outer[3])], [], 0
+        return [(outer[1], outer[2], outer[3]), (outer[1], outer[3], outer[0])], [], 0
     n_rings = max(1, round(n / (2 * math.pi)))
     new_info: list[tuple[float, float]] = []  # (parameter along loop in [0,1), shrink t)
     nid = n_next_vertex
@@ -300,7 +302,11 @@ def fill_holes(vertices, faces, colors):
     new_pos: list[np.ndarray] = []
     nid = n_v
     for loop in loops:
-        f, info, n_new = _patch(loop, nid)
+        quad_02 = True
+        if len(loop) == 4:
+            o = vertices[loop[::-1]]
+            quad_02 = np.linalg.norm(o[0] - o[2]) <= np.linalg.norm(o[1] - o[3])
+        f, info, n_new = _patch(loop, nid, quad_02)
         if n_new:
             pts = vertices[loop[::-1]]  # outer ring order used by _patch
             centroid = pts.mean(axis=0)

@@ -115,7 +115,10 @@ def error_bounded_simplify(
         return ok, (sv, sf, err)
 
     if cap < n0:  # the face cap binds first: that mesh is the starting point whatever its error
-        sv, sf = simplify_to_count(v, f, cap, max_error_abs)
+        for widen in (1, 4, 16, 64, 256, 1024):  # the collapse schedule must reach the cap
+            sv, sf = simplify_to_count(v, f, cap, max(max_error_abs, 1e-12) * widen)
+            if len(sf) <= cap and (is_valid is None or is_valid(sv, sf)):
+                break
         err = probe(sv, sf)
         trials.append({"target": int(cap), "faces": int(len(sf)), "error": err, "ok": True})
         best = (sv, sf, err)
