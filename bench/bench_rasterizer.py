@@ -12,6 +12,7 @@ matplotlib is importable).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import sys
@@ -74,6 +75,20 @@ def time_step(v, f, size: int, cull: bool, repeats: int) -> tuple[float, float, 
     return fwd[best], bwd[best], statistics.median([a + b for a, b in zip(fwd, bwd)])
 
 
+def calibration_ms() -> float:
+    """Fastest of 30 ``torch.exp`` over 1M float32: ~0.3-0.6 ms on one idle modern core.
+
+    Printed with the table so that a number taken on a loaded machine can be judged.
+    """
+    x = torch.rand(1_000_000)
+    best = math.inf
+    for _ in range(30):
+        t0 = time.perf_counter()
+        torch.exp(x)
+        best = min(best, time.perf_counter() - t0)
+    return best * 1e3
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer sizes and repeats")
@@ -90,7 +105,8 @@ def main() -> None:
     load = os.getloadavg()[0]
     lines = [f"# Soft rasterizer: forward + backward, ms: min of {repeats} (fwd+bwd) / median", "",
              f"torch threads = {threads}, {os.cpu_count()} CPUs, load average at start {load:.1f}; "
-             "UV sphere r = 0.5 at distance 2.3, sigma = 1e-4, gamma = 1e-4, one view.", ""]
+             "UV sphere r = 0.5 at distance 2.3, sigma = 1e-4, gamma = 1e-4, one view.",
+             f"Calibration: torch.exp over 1M float32 takes {calibration_ms():.2f} ms (fastest of 30).", ""]
     results = {}
     for cull in (False, True):
         lines += [f"## cull_backfaces = {cull}", "", "| faces | " + " | ".join(f"{s}²" for s in sizes) + " |",

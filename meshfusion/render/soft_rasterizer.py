@@ -224,10 +224,12 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
         per_face = n_pix[face_id]
         pair_face = torch.repeat_interleave(face_id, per_face)  # [N0] flat (b, f)
         start = torch.repeat_interleave(torch.cumsum(per_face, 0) - per_face, per_face)
-        local = torch.arange(pair_face.shape[0], device=device) - start
-        box = torch.cat([first, count[:, :1]], 1)[pair_face]  # [N0, 3]: first x, first y, width
-        px = box[:, 0] + local % box[:, 2]
-        py = box[:, 1] + local // box[:, 2]
+        # int32 for the pixel arithmetic: integer division is several times faster than int64
+        local = (torch.arange(pair_face.shape[0], device=device) - start).int()
+        box = torch.cat([first, count[:, :1]], 1).int().index_select(0, pair_face)  # [N0, 3]: x0, y0, width
+        row = torch.div(local, box[:, 2], rounding_mode="floor")
+        px = box[:, 0] + (local - row * box[:, 2])
+        py = box[:, 1] + row
         # Drop candidates farther than the reach outside one of the edge lines (the bounding-box
         # corners of slanted triangles): about half of them for small triangles.
         c0 = consts.index_select(1, pair_face)  # [16, N0]
@@ -235,9 +237,10 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
         line = (c0[6:9] * (cy - c0[3:6]) - c0[9:12] * (cx - c0[0:3])) * torch.sign(c0[15])  # [3, N0] inside > 0
         near_all = (line * line.abs() * c0[12:15] > -cut2).all(0)  # signed distance² > -reach²
         sel = near_all.nonzero()[:, 0]
-        pair_bf, px, py, c = pair_face[sel], px[sel], py[sel], c0[:, sel]  # [N], [16, N]
-        pixel = (pair_bf // n_faces) * (size * size) + py * size + px  # [N] flat (b, y, x)
-        cx, cy = cx[sel], cy[sel]
+        pair_bf, c = pair_face.index_select(0, sel), c0.index_select(1, sel)  # [N], [16, N]
+        px, py = px.index_select(0, sel).long(), py.index_select(0, sel).long()
+        pixel = torch.div(pair_bf, n_faces, rounding_mode="floor") * (size * size) + py * size + px  # [N] (b, y, x)
+        cx, cy = cx.index_select(0, sel), cy.index_select(0, sel)
 
     # --- per-pair geometry (differentiable): one gather of the rows that carry gradients
     attr_rows = attr.reshape(batch * n_faces, 3 * n_chan).t()  # [3C, B*F]
