@@ -415,7 +415,9 @@ def run_stage(session: _Session, number: int, module: StageModule, input_stage: 
         raise RuntimeError(f"stage module for {number} calls itself {module.NAME!r}, expected {name!r}")
     stage_dir = run_dir / name
     rec = record["stages"][name]
-    continuing = rec["status"] == "running" and stage_dir.is_dir()
+    # Continue only where there is something to continue from (a kill before the first checkpoint
+    # leaves none); a fresh start then equals an uninterrupted run because everything is reseeded.
+    continuing = rec["status"] == "running" and bool(ckpt.list_checkpoints(stage_dir))
     if not continuing:
         # A fresh start: this stage's old files and every later stage's go (they came from old inputs).
         for m, other in rf.STAGE_NAMES.items():
