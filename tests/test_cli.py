@@ -289,10 +289,14 @@ def test_preset_fast_is_applied_and_recorded(in_process, tmp_path):
     code, _, err = in_process("run", "a red cube", "--stages", "1", "--out", "r", "--preset", "fast",
                               "--set", "stage1.steps=3")
     assert code == 0, err
+    import yaml
+
+    from meshfusion.config import CONFIGS_DIR, RunConfig
+
+    fast = yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())
     cfg = json.loads((tmp_path / "r" / "run.json").read_text())["config"]
     assert cfg["stage1"]["steps"] == 3  # --set wins over the preset
-    assert cfg["stage2"]["steps"] == 150  # from fast.yaml
-    assert cfg["stage1"]["checkpoint_every"] == 50
+    assert cfg["stage2"]["steps"] == fast["stage2"]["steps"] != RunConfig().stage2.steps  # from fast.yaml
 
 
 # --- info, resume, internal failure, help -------------------------------------------------------

@@ -48,8 +48,10 @@ def test_default_yaml_equals_dataclass_defaults():
 
 def test_presets():
     fast, quality = load_config("fast", None, []), load_config("quality", None, [])
-    assert (fast.stage1.steps, fast.stage2.steps) == (300, 150)
     default = RunConfig()
+    fast_yaml = yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())
+    assert (fast.stage1.steps, fast.stage2.steps) == (fast_yaml["stage1"]["steps"], fast_yaml["stage2"]["steps"])
+    assert fast.stage1.steps < default.stage1.steps and fast.stage2.steps < default.stage2.steps
     assert quality.stage1.steps > default.stage1.steps and quality.stage2.steps > default.stage2.steps
     for path in CONFIGS_DIR.glob("*.yaml"):
         assert len(path.read_text().splitlines()) < 40, f"{path.name} should be a short override file"
