@@ -86,14 +86,15 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
     return model.eval().requires_grad_(False)
 
 
-def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25):
-    """Renders with extra jitter: wider light cone, wider background, slight scale (distance) changes."""
+def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True):
+    """Renders with extra jitter (wider light cone and background range, slight scale changes),
+    or, with ``jitter=False``, exactly as toyworld.md samples them."""
     from meshfusion.cameras import Cameras, light_directions, sample_cameras
 
     b = len(objs)
-    cams = sample_cameras(b, gen, distance_range=(1.8, 2.9))
-    lights = light_directions(cams, gen, max_angle_deg=70.0).numpy()
-    bgs = (0.15 + 0.9 * torch.rand(b, generator=gen)).clamp(0, 1).numpy()
+    cams = sample_cameras(b, gen, distance_range=(1.8, 2.9) if jitter else (2.0, 2.6))
+    lights = light_directions(cams, gen, max_angle_deg=70.0 if jitter else 45.0).numpy()
+    bgs = ((0.15 + 0.9 * torch.rand(b, generator=gen)).clamp(0, 1) if jitter else 0.25 + 0.75 * torch.rand(b, generator=gen)).numpy()
     tex = [rng.random() < textureless_p for _ in range(b)]
     items = [(o.shape, o.colour, o.mark) for o in objs]
     imgs = np.empty((b, EVAL_RESOLUTION, EVAL_RESOLUTION, 4), dtype=np.float32)
@@ -119,7 +120,7 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     return x.clamp(0, 1)
 
 
-def train_evaluator(out: Path, steps: int = 2500, batch: int = 96, seed: int = 1234) -> dict:
+def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1234) -> dict:
     """Train the evaluator; returns its held-out accuracy (fresh renders of a seed never used in training)."""
     from meshfusion.checkpoint import atomic_write_text, save_checkpoint
     from meshfusion.toyworld.dataset import sample_objects
@@ -151,26 +152,30 @@ def train_evaluator(out: Path, steps: int = 2500, batch: int = 96, seed: int = 1
         if step % 100 == 0:
             print(f"evaluator step {step} loss {loss.item():.4f} {time.time() - t0:.0f}s", flush=True)
     model.eval()
-    acc = evaluator_accuracy(model, renderer, seed=seed + 999)
+    acc = {"jittered": evaluator_accuracy(model, renderer, seed=seed + 999),
+           "spec_renders": evaluator_accuracy(model, renderer, seed=seed + 998, jitter=False),
+           "held_out_combinations": evaluator_accuracy(model, renderer, seed=seed + 997, jitter=False, held_out_only=True)}
     acc["train_steps"], acc["train_seconds"] = steps, round(time.time() - t0, 1)
     save_checkpoint(out, dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
     atomic_write_text(Path(out).with_suffix(".json"), json.dumps(acc, indent=2) + "\n")
     return acc
 
 
-def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000) -> dict:
-    """Accuracy on fresh jittered renders (plain and textureless) from an unseen seed; held-out combinations included."""
-    from meshfusion.toyworld.world import plain_prompts, marked_prompts
+def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, jitter: bool = True, held_out_only: bool = False) -> dict:
+    """Single-view accuracy on fresh renders (25% textureless: shape only) from an unseen seed.
+
+    All plain and marked prompts (held-out combinations included), or only the held-out ones."""
+    from meshfusion.toyworld.world import HELD_OUT, marked_prompts, plain_prompts
 
     rng = random.Random(seed)
     gen = torch.Generator().manual_seed(seed)
-    everything = plain_prompts() + marked_prompts()
+    everything = sorted(HELD_OUT, key=lambda p: p.caption()) if held_out_only else plain_prompts() + marked_prompts()
     objs = [rng.choice(everything) for _ in range(n)]
     correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0}
     with torch.no_grad():
         for i in range(0, n, 100):
             chunk = objs[i : i + 100]
-            x, tex = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25)
+            x, tex = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter)
             ls, lc, lm = model(x)
             for k, o in enumerate(chunk):
                 correct["shape"] += int(ls[k].argmax()) == SHAPES.index(o.shape)
@@ -187,7 +192,7 @@ if __name__ == "__main__":
 
     ap = argparse.ArgumentParser(description="train the toy-world evaluator")
     ap.add_argument("--out", type=Path, default=WEIGHTS)
-    ap.add_argument("--steps", type=int, default=2500)
+    ap.add_argument("--steps", type=int, default=3000)
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(json.dumps(train_evaluator(args.out, steps=args.steps), indent=2))
