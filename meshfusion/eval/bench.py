@@ -82,7 +82,7 @@ def run_one(cfg: BenchConfig, prompt: str, seed: int, out_root: Path) -> dict:
     acc = ev.get("accuracy", {})
     row |= {"pipeline_wall_s": ev["total_wall_time_s"], "chamfer_l1": acc.get("chamfer_l1"), "fscore_1pct": acc.get("fscore_1pct"),
             "fscore_2pct": acc.get("fscore_2pct"), "shape_right": acc.get("shape_right"), "colour_right": acc.get("colour_right"),
-            "genus": acc.get("genus"), "faces": ev["quality"]["faces"], "watertight": ev["quality"]["watertight"],
+            "genus": acc.get("genus"), "mark_front_only": acc.get("mark_front_only"), "janus": acc.get("janus"), "faces": ev["quality"]["faces"], "watertight": ev["quality"]["watertight"],
             "peak_rss_mb": max((s["peak_rss_mb"] or 0) for s in ev["stages"].values())}
     mesh = trimesh.load(out / "mesh.glb", force="mesh", process=False)
     row |= r_precision(mesh, parse_toy_prompt(prompt), load_evaluator())
