@@ -64,7 +64,7 @@ def test_layering_order(tmp_path):
     cfg = load_config("fast", f, ["stage1.lr=0.25"])
     assert cfg.stage1.steps == 77  # file beats preset
     assert cfg.stage1.lr == 0.25  # --set beats file
-    assert cfg.stage2.steps == 150  # preset beats default
+    assert cfg.stage2.steps == yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())["stage2"]["steps"]  # preset beats default
     assert cfg.seed == 4
 
 
