@@ -3,8 +3,8 @@
 Run: ``OMP_NUM_THREADS=2 .venv/bin/python bench/bench_rasterizer.py [--quick] [--out DIR]``.
 The mesh is a UV sphere (radius 0.5, the toy world's) with about the requested
 number of faces, seen by one toy-world camera at distance 2.3 (it covers ~28% of the image).
-Times: the fastest repeat (forward + backward) and the median; on a shared machine the minimum
-estimates the uncontended cost.
+Times: the fastest repeat, wall clock and process CPU time (see ``time_step``); the chart shows
+CPU time, which a loaded shared machine inflates far less than the wall clock.
 Writes ``DIR/bench_rasterizer.md`` (table) and ``DIR/bench_rasterizer.png`` (chart, if
 matplotlib is importable).
 """
@@ -51,28 +51,31 @@ def uv_sphere(target_faces: int, radius: float = 0.5) -> tuple[torch.Tensor, tor
     return torch.tensor(verts, dtype=torch.float32), torch.tensor(faces, dtype=torch.int64)
 
 
-def time_step(v, f, size: int, cull: bool, repeats: int) -> tuple[float, float, float]:
-    """Forward and backward ms of the fastest repeat, and the median forward + backward ms.
+def time_step(v, f, size: int, cull: bool, repeats: int) -> dict[str, float]:
+    """Forward and backward milliseconds of the fastest repeat, wall clock and CPU time.
 
-    The minimum is the estimate of the uncontended cost on a shared machine; the median is shown too.
+    On a shared machine the wall clock of a busy 2-core box can be inflated tens of times; the
+    process CPU time (all threads) is what the work costs. With one torch thread, CPU time is the
+    uncontended wall time; with two it is about twice the ideal wall time.
     """
     cams = Cameras.from_lists([30.0], [20.0], [2.3])
     settings = SoftRasterSettings(image_size=size, cull_backfaces=cull)
     col = torch.rand(v.shape[0], 3)
     verts = v.clone().requires_grad_(True)
-    fwd, bwd = [], []
+    rows = []
     for i in range(repeats + 1):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = soft_rasterize(verts, f, col, cams, settings, background=0.5)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         (out.image.mean() + out.mask.mean()).backward()
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         verts.grad = None
         if i >= 1:  # the first call warms up
-            fwd.append((t1 - t0) * 1e3)
-            bwd.append((t2 - t1) * 1e3)
-    best = min(range(len(fwd)), key=lambda j: fwd[j] + bwd[j])
-    return fwd[best], bwd[best], statistics.median([a + b for a, b in zip(fwd, bwd)])
+            rows.append({"fwd": (t1 - t0) * 1e3, "bwd": (t2 - t1) * 1e3, "cpu_fwd": (c1 - c0) * 1e3, "cpu_bwd": (c2 - c1) * 1e3})
+    best_wall = min(rows, key=lambda r: r["fwd"] + r["bwd"])
+    best_cpu = min(rows, key=lambda r: r["cpu_fwd"] + r["cpu_bwd"])
+    return {"fwd": best_wall["fwd"], "bwd": best_wall["bwd"], "cpu_fwd": best_cpu["cpu_fwd"], "cpu_bwd": best_cpu["cpu_bwd"],
+            "median": statistics.median([r["fwd"] + r["bwd"] for r in rows])}
 
 
 def calibration_ms() -> float:
@@ -103,7 +106,7 @@ def main() -> None:
     repeats = 5 if args.quick else 11
 
     load = os.getloadavg()[0]
-    lines = [f"# Soft rasterizer: forward + backward, ms: min of {repeats} (fwd+bwd) / median", "",
+    lines = [f"# Soft rasterizer: forward + backward ms, fastest of {repeats}: wall (fwd+bwd) · process CPU time", "",
              f"torch threads = {threads}, {os.cpu_count()} CPUs, load average at start {load:.1f}; "
              "UV sphere r = 0.5 at distance 2.3, sigma = 1e-4, gamma = 1e-4, one view.",
              f"Calibration: torch.exp over 1M float32 takes {calibration_ms():.2f} ms (fastest of 30).", ""]
@@ -115,10 +118,10 @@ def main() -> None:
             v, f = uv_sphere(n)
             row = []
             for size in sizes:
-                fw, bw, med = time_step(v, f, size, cull, repeats)
-                results[(cull, f.shape[0], size)] = (fw, bw)
-                row.append(f"{fw + bw:.1f} ({fw:.1f}+{bw:.1f}) / {med:.1f}")
-                print(f"cull={cull} faces={f.shape[0]} size={size}: fwd {fw:.1f} ms, bwd {bw:.1f} ms, median {med:.1f}", flush=True)
+                r = time_step(v, f, size, cull, repeats)
+                results[(cull, f.shape[0], size)] = r
+                row.append(f"{r['fwd'] + r['bwd']:.1f} ({r['fwd']:.1f}+{r['bwd']:.1f}) · cpu {r['cpu_fwd'] + r['cpu_bwd']:.1f}")
+                print(f"cull={cull} faces={f.shape[0]} size={size}: " + ", ".join(f"{k} {x:.1f}" for k, x in r.items()), flush=True)
             lines.append(f"| {f.shape[0]} | " + " | ".join(row) + " |")
         lines.append("")
     (out / "bench_rasterizer.md").write_text("\n".join(lines) + "\n")
@@ -136,7 +139,7 @@ def main() -> None:
     for ax, cull in zip(axes, (False, True)):
         for size in sizes:
             keys = sorted(k for k in results if k[0] == cull and k[2] == size)
-            ax.plot([k[1] for k in keys], [sum(results[k]) for k in keys], marker="o", label=f"{size}×{size}")
+            ax.plot([k[1] for k in keys], [results[k]["cpu_fwd"] + results[k]["cpu_bwd"] for k in keys], marker="o", label=f"{size}×{size}")
         ax.axhline(30, color="grey", ls="--", lw=1, label="30 ms target (20k, 64²)")
         ax.axvline(20_000, color="grey", ls=":", lw=1)
         ax.set_xscale("log")
@@ -144,7 +147,7 @@ def main() -> None:
         ax.set_xlabel("faces")
         ax.set_title(f"cull_backfaces={cull}")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel(f"forward + backward, ms (min of {repeats}, {threads} threads)")
+    axes[0].set_ylabel(f"forward + backward, CPU ms (fastest of {repeats}, {threads} threads)")
     axes[1].legend()
     fig.suptitle("meshfusion soft rasterizer (pure torch, CPU)")
     fig.tight_layout()
