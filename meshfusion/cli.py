@@ -8,6 +8,7 @@ No torch import at module level: ``meshfusion --help`` is instant.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import traceback
 from pathlib import Path
@@ -368,6 +369,25 @@ def cmd_prior_sample(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_eval(args: argparse.Namespace) -> int:
+    from meshfusion.eval.run_eval import evaluate_run, format_eval
+
+    result = evaluate_run(Path(args.dir))
+    print(json.dumps(result, indent=2, default=str) if args.json else format_eval(result))
+    return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from meshfusion import run_folder as rf
+    from meshfusion.eval.bench import run_bench
+
+    out = Path(args.out)
+    rf.check_out_dir(out)
+    run_bench(out, quick=args.quick)
+    print(f"table: {out / 'bench.md'} (also bench.csv, bench.json); chart: {out / 'bench.png'}")
+    return EXIT_OK
+
+
 # --- parser -------------------------------------------------------------------------------------
 
 
@@ -424,6 +444,16 @@ def build_parser() -> argparse.ArgumentParser:
     clean.add_argument("--min-component-fraction", type=float, default=0.02,
                        help="drop components below this fraction of the largest one's area (default 0.02)")
     clean.set_defaults(func=cmd_clean)
+
+    ev = sub.add_parser("eval", help="score a run: accuracy against the toy ground truth, mesh quality, capacity, timings")
+    ev.add_argument("dir", metavar="DIR")
+    ev.add_argument("--json", action="store_true", help="print the full result as JSON")
+    ev.set_defaults(func=cmd_eval)
+
+    bench = sub.add_parser("bench", help="accuracy against wall time over presets and stage combinations, with a chart")
+    bench.add_argument("--out", metavar="DIR", required=True)
+    bench.add_argument("--quick", action="store_true", help="a small prompt set and two configurations (about 10 minutes)")
+    bench.set_defaults(func=cmd_bench)
 
     prior = sub.add_parser("prior", help="the embedded toy prior: train it, sample from it")
     prior_sub = prior.add_subparsers(dest="prior_command", metavar="PRIOR_COMMAND")

@@ -186,6 +186,14 @@ class CoarseNeRFStage:
         return out
 
 
+def preflight(config, prompt: str) -> None:
+    """Before anything is written: the prior's weights exist and the prompt is one it can represent."""
+    from meshfusion.priors import check_prior_available, validate_prompt
+
+    check_prior_available(config.prior)
+    validate_prompt(config.prior, prompt)
+
+
 def build(ctx: StageContext) -> CoarseNeRFStage:
     return CoarseNeRFStage(ctx)
 

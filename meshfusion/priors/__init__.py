@@ -48,3 +48,18 @@ def load_prior(prior_name: str, device: str = "cpu", **kwargs):
     from meshfusion.priors import diffusers_prior
 
     return diffusers_prior.load_diffusers_prior(kind, folder, device=device)
+
+
+def check_prior_available(prior_name: str) -> None:
+    """Cheap check, before a run folder is created, that the prior's weights are there."""
+    kind, folder = parse_prior_name(prior_name)
+    if kind == "toy":
+        from meshfusion.priors.toy import toy_weights_path
+
+        path = toy_weights_path()
+        if not path.exists():
+            raise UserError(f"the toy prior's weights are missing ({path}); reinstall meshfusion or train them: meshfusion prior train --out DIR")
+        return
+    from meshfusion.priors import diffusers_prior
+
+    diffusers_prior.validate_folder(kind, folder)
