@@ -115,6 +115,21 @@ def _reach(settings: SoftRasterSettings) -> tuple[float, float]:
     return sigma_px, sigma_px * logit_cut
 
 
+def _rows_sum(a: torch.Tensor) -> torch.Tensor:  # [3, ...] -> [...]
+    # Explicit adds: torch's CPU reductions over a leading dim of size 3 are several times slower.
+    return a[0] + a[1] + a[2]
+
+
+def _gather_columns(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``table`` [R, M] (one column per face) at ``index`` [N] -> [R, N].
+
+    Measured on CPU (R = 18, N = 100k): ``index_select`` along dim 1 (and its ``index_add``
+    backward) beats gathering rows of a [M, R] table, whose transpose copy and row-wise
+    ``index_add`` each cost more than the whole dim-1 gather.
+    """
+    return table.index_select(1, index)
+
+
 class _PairGeometry(torch.autograd.Function):
     """Signed squared distance to the triangle boundary and barycentrics of each pair's pixel.
 
@@ -138,16 +153,20 @@ class _PairGeometry(torch.autograd.Function):
         dx, dy = cx - x, cy - y  # [3, N] pixel relative to each corner
         cross = ex * dy - ey * dx  # [3, N] edge functions; corner k+2 is opposite edge k
         bary = cross[[1, 2, 0]] * inv_area2  # [3, N]
-        inside = (bary >= 0).all(0)  # [N]
+        inside = (bary[0] >= 0) & (bary[1] >= 0) & (bary[2] >= 0)  # [N]
         t = ((dx * ex + dy * ey) * inv_len2).clamp_(0, 1)  # [3, N] nearest point on each edge
         rx = dx - t * ex
         ry = dy - t * ey
         d2 = rx * rx + ry * ry  # [3, N]
-        dist2, k = d2.min(0)  # [N] nearest edge
+        # nearest edge k, without a reduction over the size-3 dim (slow on CPU)
+        is1 = d2[1] < d2[0]
+        dist2 = torch.where(is1, d2[1], d2[0])
+        is2 = d2[2] < dist2
+        dist2 = torch.where(is2, d2[2], dist2)
+        k = torch.where(is2, 2, is1.to(torch.int64))  # [N]
+        pick = lambda a: torch.where(is2, a[2], torch.where(is1, a[1], a[0]))  # noqa: E731
         sign = inside.to(xy.dtype) * 2 - 1
-        kk = k[None]
-        ctx.save_for_backward(torch.gather(rx, 0, kk)[0], torch.gather(ry, 0, kk)[0], torch.gather(t, 0, kk)[0],
-                              k, sign, bary, ex, ey, inv_area2)
+        ctx.save_for_backward(pick(rx), pick(ry), pick(t), k, sign, bary, ex, ey, inv_area2)
         return sign * dist2, bary
 
     @staticmethod
@@ -164,8 +183,8 @@ class _PairGeometry(torch.autograd.Function):
             grad_x += weight * (gd * rx)
             grad_y += weight * (gd * ry)
         if g_bary is not None:
-            gx = -(g_bary * ey[[1, 2, 0]]).sum(0) * inv_area2  # [N] Σ_i g_i ∇b_i
-            gy = (g_bary * ex[[1, 2, 0]]).sum(0) * inv_area2
+            gx = -_rows_sum(g_bary * ey[[1, 2, 0]]) * inv_area2  # [N] Σ_i g_i ∇b_i
+            gy = _rows_sum(g_bary * ex[[1, 2, 0]]) * inv_area2
             grad_x -= bary * gx
             grad_y -= bary * gy
         return torch.cat([grad_x, grad_y], 0), None, None, None
@@ -232,24 +251,26 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
         py = box[:, 1] + row
         # Drop candidates farther than the reach outside one of the edge lines (the bounding-box
         # corners of slanted triangles): about half of them for small triangles.
-        c0 = consts.index_select(1, pair_face)  # [16, N0]
+        c0 = _gather_columns(consts, pair_face)  # [16, N0]
         cx, cy = px.to(dtype) + 0.5, py.to(dtype) + 0.5
         line = (c0[6:9] * (cy - c0[3:6]) - c0[9:12] * (cx - c0[0:3])) * torch.sign(c0[15])  # [3, N0] inside > 0
-        near_all = (line * line.abs() * c0[12:15] > -cut2).all(0)  # signed distance² > -reach²
+        near = line * line.abs() * c0[12:15] > -cut2  # [3, N0] signed distance² > -reach²
+        near_all = near[0] & near[1] & near[2]
         sel = near_all.nonzero()[:, 0]
-        pair_bf, c = pair_face.index_select(0, sel), c0.index_select(1, sel)  # [N], [16, N]
+        pair_bf = pair_face.index_select(0, sel)  # [N]
+        c = c0.index_select(1, sel)  # [16, N]
         px, py = px.index_select(0, sel).long(), py.index_select(0, sel).long()
         pixel = torch.div(pair_bf, n_faces, rounding_mode="floor") * (size * size) + py * size + px  # [N] (b, y, x)
         cx, cy = cx.index_select(0, sel), cy.index_select(0, sel)
 
     # --- per-pair geometry (differentiable): one gather of the rows that carry gradients
     attr_rows = attr.reshape(batch * n_faces, 3 * n_chan).t()  # [3C, B*F]
-    g = torch.cat([xy, inv_w, attr_rows], 0).index_select(1, pair_bf)  # [9 + 3C, N]
+    g = _gather_columns(torch.cat([xy, inv_w, attr_rows], 0), pair_bf)  # [9 + 3C, N]
     g_xy, giw, g_attr = torch.split(g, [6, 3, 3 * n_chan], dim=0)
     signed_dist2, bary = _PairGeometry.apply(g_xy, c, cx, cy)  # [N] (+ inside), [3, N]
     with torch.no_grad():
         inside = signed_dist2 > 0
-        inside |= (bary >= 0).all(0)  # on an edge: distance 0 counts as inside
+        inside |= (bary[0] >= 0) & (bary[1] >= 0) & (bary[2] >= 0)  # on an edge: distance 0 counts as inside
         reached = inside | (signed_dist2 > -cut2)
     logit = signed_dist2 / sigma_px  # [N]
     coverage = torch.where(reached, torch.sigmoid(logit), torch.zeros_like(logit))  # [N] D_j(p)
@@ -257,11 +278,11 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
 
     bc = bary.clamp(0, 1)
     q = bc * giw  # perspective-correct interpolation: 1/w is affine on screen
-    q_sum = q.sum(0)  # [N]
-    depth = bc.sum(0) / q_sum  # [N] view depth (bc normalised to sum 1)
+    q_sum = _rows_sum(q)  # [N]
+    depth = _rows_sum(bc) / q_sum  # [N] view depth (bc normalised to sum 1)
     bp = q / q_sum  # [3, N]
     attr_k = g_attr.reshape(3, n_chan, -1)  # [3, C, N]
-    value = (bp[:, None] * attr_k).sum(0).t()  # [N, C]
+    value = _rows_sum(bp[:, None] * attr_k).t()  # [N, C]
     z = (s.far - depth) / (s.far - s.near)  # [N] larger = closer
 
     # --- per-pixel aggregation
@@ -275,11 +296,11 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
     # Un-normalised softmax weights; unreached pairs get exp(-inf) = 0 (and no inf * 0 = nan).
     shift = torch.where(reached, z - z_max[pixel], torch.full_like(z, -math.inf))
     u = coverage * torch.exp(shift / s.gamma)  # [N]
-    den = torch.zeros(n_pixels, dtype=dtype, device=device).index_add(0, pixel, u)
-    num = torch.zeros(n_pixels, n_chan, dtype=dtype, device=device).index_add(0, pixel, u[:, None] * value)
-    dnum = torch.zeros(n_pixels, dtype=dtype, device=device).index_add(0, pixel, u * depth)
-    log_unc = torch.zeros(n_pixels, dtype=dtype, device=device).index_add(0, pixel, log_uncovered)
-    mask = 1.0 - torch.exp(log_unc)  # [B*H*W]
+    # One scatter for all per-pixel sums (its backward is one gather): [N, C + 3] -> [B*H*W, C + 3]
+    per_pair = torch.cat([u[:, None] * value, (u * depth)[:, None], u[:, None], log_uncovered[:, None]], 1)
+    sums = torch.zeros(n_pixels, n_chan + 3, dtype=dtype, device=device).index_add(0, pixel, per_pair)
+    num, dnum, den, log_unc = sums[:, :n_chan], sums[:, n_chan], sums[:, n_chan + 1], sums[:, n_chan + 2]
+    mask = 1.0 - torch.exp(log_unc)  # [B*H*W]  SoftRas eq. 4 as a sum of logs
 
     bg = torch.as_tensor(background, dtype=dtype, device=device)
     bg = bg.reshape(-1, 1, n_chan if bg.numel() > 1 else 1).expand(batch, size * size, n_chan).reshape(n_pixels, n_chan)
