@@ -57,6 +57,7 @@ demo: setup
 	@echo "details: $(BIN)/meshfusion info $(DEMO_DIR)"
 
 bench: setup
+	$(BIN)/python -m pip install -q "pymeshlab>=2023.12"
 	@set -e; for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f; done
 
 stability: setup

@@ -98,11 +98,17 @@ class CoarseNeRFStage:
         sds = self.prior.sds(images, cond, t_range=self._t_range(step), guidance_scale=cfg.guidance_scale,
                              weighting=cfg.sds_weighting, grad_clip=cfg.grad_clip or None, generator=gen)
         loss = sds.loss
+        # The SDS surrogate sums over an image's pixels (mean over images); the image-space
+        # regularisers are pixel means, so they are scaled by the pixel count to weigh per pixel
+        # as the SDS gradient does, and the λ's read as per-pixel weights relative to SDS.
+        pixels = float(cfg.resolution**2)
         reg = {"opacity": opacity_loss(out["alpha"]), "entropy": entropy_loss(out["alpha"]), "tv": density_tv_loss(self.field)}
-        loss = loss + cfg.lambda_opacity * reg["opacity"] + cfg.lambda_entropy * reg["entropy"] + cfg.lambda_tv * reg["tv"]
+        ramp = min(1.0, step / max(0.5 * self.total_steps, 1))  # entropy ramps in: early on, soft alpha lets shape move
+        loss = loss + pixels * (cfg.lambda_opacity * reg["opacity"] + ramp * cfg.lambda_entropy * reg["entropy"])
+        loss = loss + cfg.lambda_tv * reg["tv"]
         if cfg.lambda_orientation > 0 and "sample_normals" in out:
             reg["orientation"] = orientation_loss(out)
-            loss = loss + cfg.lambda_orientation * reg["orientation"]
+            loss = loss + pixels * cfg.lambda_orientation * reg["orientation"]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
