@@ -74,7 +74,10 @@ def test_floaters_and_holes_are_reported():
     assert _cleaned("hole_200").report["holes_filled"] == 1
     assert _cleaned("flipped_5pct").report["faces_flipped"] > 0
     r = _cleaned("degenerate_duplicate").report
-    assert r["degenerate_faces_removed"] == 40 and r["duplicate_faces_removed"] == 80
+    # 50 same-winding copies go; 30 reversed copies cancel with their originals (60 faces, the
+    # resulting holes are filled)
+    assert r["degenerate_faces_removed"] == 40 and r["duplicate_faces_removed"] == 110
+    assert r["holes_filled"] > 0
     assert _cleaned("boxes_sharing_edge").report["nonmanifold_edges_split"] == 1
     assert _cleaned("nonmanifold_vertex").report["vertices_split"] == 1
     assert _cleaned("overlapping_spheres").report["union_of_components"]

@@ -175,3 +175,11 @@ def test_clean_mesh_rejects_what_cannot_be_a_surface():
         clean_mesh(trimesh.Trimesh(np.zeros((3, 3)), [[0, 1, 2]], process=False))
     with pytest.raises(MeshInputError):
         clean_mesh(trimesh.Trimesh(np.eye(3), [[0, 0, 1]], process=False))
+
+
+def test_duplicate_faces_keep_one_and_back_to_back_pairs_cancel():
+    f = np.array([[0, 1, 2], [1, 2, 0], [3, 4, 5], [5, 4, 3], [6, 7, 8], [8, 7, 6], [7, 6, 8], [0, 0, 1]])
+    out, n_deg, n_dup = repair.drop_degenerate_and_duplicate_faces(f)
+    assert n_deg == 1
+    assert out.tolist() == [[0, 1, 2], [8, 7, 6]]  # one of the pair; the 3-4-5 fin cancels
+    assert n_dup == 5

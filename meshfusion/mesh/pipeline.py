@@ -128,6 +128,9 @@ def cleanup(v, f, colors, min_component_fraction: float, report: dict):
     e = repair.group_edges(f, len(v))
     two = e.start[e.count == 2]
     n_comp, label = repair.face_components(len(f), np.stack([e.order[two] // 3, e.order[two + 1] // 3], axis=1))
+    # closed oriented manifold: every edge twice, in opposite directions (vertex fans were made
+    # single by the split, and hole patches only add fans of their own)
+    closed = bool((e.count == 2).all()) and not (e.u[e.order[two]] == e.u[e.order[two + 1]]).any()
     vol = repair.signed_volumes(v, f, label, n_comp)
     inward = vol < 0
     if inward.any():
@@ -146,7 +149,7 @@ def cleanup(v, f, colors, min_component_fraction: float, report: dict):
         hole_patch_faces=n_patch,
         components_inward_flipped=int(inward.sum()),
     )
-    return v, f, colors, label, n_comp
+    return v, f, colors, label, n_comp, closed
 
 
 def _transfer_colors(src_v, src_f, src_c, dst_v, query: SurfaceQuery | None = None) -> np.ndarray:
@@ -186,12 +189,12 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
     colors = _vertex_colors(mesh)
     src_v, src_f, src_c = v, f, colors
 
-    v, f, colors, label, n_comp = cleanup(v, f, colors, min_component_fraction, report)
+    v, f, colors, label, n_comp, closed = cleanup(v, f, colors, min_component_fraction, report)
     t1 = time.perf_counter()
 
     # manifold3d: validation, and a union when components may overlap (removes intersections)
     need_union = _boxes_overlap(v, f, label, n_comp)
-    if need_union or not is_closed_oriented_manifold(v, f):
+    if need_union or not closed:
         v2, f2, status = manifold_round_trip(v, f, union=need_union)
         if status != "NoError":
             raise MeshInputError(f"could not repair the mesh into a manifold (manifold3d: {status})")
@@ -205,12 +208,30 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
     cleaned = (v, f, colors)
     probe = ErrorProbe(v, f)
-    search = error_bounded_simplify(v, f, max_error * diag, max_faces=max_faces, is_valid=_valid_final, probe=probe)
-    sv, sf = search.vertices, search.faces
-    # final guarantee: the manifold3d round trip of the accepted mesh
-    fv, ff, status = manifold_round_trip(sv, sf, union=False)
-    if status != "NoError" or not _valid_final(fv, ff):
-        fv, ff = v, f  # the cleaned mesh itself passed the cleanup checks
+
+    def repair_trial(tv, tf):
+        """Split/close what the simplifier left non-manifold (no floater removal: fraction 0)."""
+        try:
+            rv, rf, _, _, _, _ = cleanup(tv, tf, None, 0.0, {})
+        except MeshInputError:
+            return tv, tf
+        return rv, rf
+
+    search = error_bounded_simplify(
+        v, f, max_error * diag, max_faces=max_faces, is_valid=is_closed_oriented_manifold, probe=probe, repair=repair_trial
+    )
+    # final guarantee: the fewest-faces passing trial whose manifold3d round trip is valid and
+    # free of self-intersections (checked here, on small meshes, not in every trial)
+    fv, ff, err, backoffs = v, f, 0.0, 0
+    for cv, cf, cerr in search.passing:
+        if cf is f:
+            break
+        rv, rf, status = manifold_round_trip(cv, cf, union=False)
+        if status == "NoError" and _valid_final(rv, rf):
+            fv, ff, err = rv, rf, cerr
+            break
+        backoffs += 1
+    report["final_check_backoffs"] = backoffs
     t3 = time.perf_counter()
     fc = None
     if colors is not None:
@@ -224,8 +245,8 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
         faces_out=int(len(ff)),
         vertices_out=int(len(fv)),
         bbox_diagonal=diag,
-        hausdorff_vs_cleaned=float(search.error) if fv is not v else 0.0,
-        hausdorff_vs_cleaned_relative=(float(search.error) / diag if diag > 0 and fv is not v else 0.0),
+        hausdorff_vs_cleaned=float(err),
+        hausdorff_vs_cleaned_relative=float(err) / diag if diag > 0 else 0.0,
         search_trials=search.trials,
         seconds={
             "cleanup": t1 - t0,

@@ -74,15 +74,40 @@ def compact(vertices, faces, colors):
 
 
 def drop_degenerate_and_duplicate_faces(faces: np.ndarray) -> tuple[np.ndarray, int, int]:
-    """Drop faces with a repeated vertex and all but the first copy of faces with the same vertex
-    set (either winding). Returns (faces, n_degenerate, n_duplicate)."""
+    """Drop faces with a repeated vertex, and resolve faces with the same vertex set: copies
+    with opposite windings cancel in pairs (a back-to-back pair is a zero-volume fin, which
+    quadric simplification also leaves behind); of what remains, one copy is kept.
+    Returns (faces, n_degenerate, n_duplicate_removed)."""
     good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 2] != faces[:, 0])
     n_degenerate = int((~good).sum())
     faces = faces[good]
-    s = np.sort(faces, axis=1)
-    _, first = np.unique(s, axis=0, return_index=True)
-    first.sort()
-    return faces[first], n_degenerate, int(len(faces) - len(first))
+    if len(faces) == 0:
+        return faces, n_degenerate, 0
+    srt = np.sort(faces, axis=1)
+    n = int(srt.max()) + 1
+    if float(n) ** 3 < 2**62:  # one int64 key per face: far faster than a row-wise unique
+        _, first, inv = np.unique((srt[:, 0] * n + srt[:, 1]) * n + srt[:, 2], return_index=True, return_inverse=True)
+    else:
+        _, first, inv = np.unique(srt, axis=0, return_index=True, return_inverse=True)
+    inv = inv.ravel()
+    counts = np.bincount(inv)
+    if (counts == 1).all():
+        return faces, n_degenerate, 0
+    # winding sign: +1 if the face is an even rotation of its sorted vertex order
+    rot_even = (faces[:, 0] == srt[:, 0]) & (faces[:, 1] == srt[:, 1]) | (faces[:, 1] == srt[:, 0]) & (faces[:, 2] == srt[:, 1]) | (faces[:, 2] == srt[:, 0]) & (faces[:, 0] == srt[:, 1])
+    sign = np.where(rot_even, 1, -1)
+    net = np.bincount(inv, weights=sign).astype(np.int64)  # [G]
+    # keep, per group, the first face whose sign matches the net sign (none when net == 0)
+    order = np.lexsort((np.arange(len(faces)), inv))
+    want = np.sign(net)[inv[order]]
+    match = sign[order] == want
+    g_sorted = inv[order]
+    first_match = np.full(len(net), -1, dtype=np.int64)
+    idx = np.flatnonzero(match)
+    # the first matching position of each group: reversed assignment leaves the smallest index
+    first_match[g_sorted[idx[::-1]]] = order[idx[::-1]]
+    keep = np.sort(first_match[(net != 0) & (first_match >= 0)])
+    return faces[keep], n_degenerate, int(len(faces) - len(keep))
 
 
 def _pair_fan(vertices, faces, edges: Edges, e: int) -> list[tuple[int, int]]:

@@ -63,15 +63,19 @@ class ErrorProbe:
 
 def simplify_to_count(v: np.ndarray, f: np.ndarray, target: int, error_scale: float) -> tuple[np.ndarray, np.ndarray]:
     """fast-simplification to `target` faces. Its collapse threshold grows as 1e-9 (iter + 3)^agg
-    in squared length units, so the mesh is scaled to make `error_scale` (the error bound) 0.005
-    units: then the schedule means the same for any mesh size or unit."""
+    in squared length units, so the mesh is scaled to make `error_scale` 0.005 units: then the
+    schedule means the same for any mesh size or unit. Quadrics sum the planes of every merged
+    face, so a big reduction can stall short of the target: the scale is then widened (x16)."""
     import fast_simplification
 
     if target >= len(f):
         return v, f
     center = v.mean(axis=0)
-    s = 0.005 / error_scale if error_scale > 0 else 1.0
-    pv, pf = fast_simplification.simplify(((v - center) * s).astype(np.float32), f.astype(np.int64), target_count=int(target), agg=AGG)
+    for widen in (1.0, 16.0, 256.0, 4096.0):
+        s = 0.005 / (error_scale * widen) if error_scale > 0 else 1.0
+        pv, pf = fast_simplification.simplify(((v - center) * s).astype(np.float32), f.astype(np.int64), target_count=int(target), agg=AGG)
+        if len(pf) <= 1.2 * target + 4:
+            break
     return pv.astype(np.float64) / s + center, pf.astype(np.int64)
 
 
@@ -81,6 +85,10 @@ class SearchResult:
     faces: np.ndarray
     error: float  # Hausdorff estimate vs the reference (absolute)
     trials: list[dict]
+    passing: list[tuple[np.ndarray, np.ndarray, float]] = field(default_factory=list)  # fewest faces first
+
+
+Mesh = tuple[np.ndarray, np.ndarray]
 
 
 def error_bounded_simplify(
@@ -90,42 +98,59 @@ def error_bounded_simplify(
     max_faces: int | None = None,
     is_valid: Callable[[np.ndarray, np.ndarray], bool] | None = None,
     probe: ErrorProbe | None = None,
+    repair: Callable[[np.ndarray, np.ndarray], Mesh] | None = None,
     min_faces: int = 4,
     ratio_stop: float = 1.25,  # bisection stops at this hi/lo ratio (1.08 below 5000 faces: cheap)
 ) -> SearchResult:
     """Fewest faces within max_error_abs (two-sided Hausdorff) of (v, f), capped at max_faces.
 
-    is_valid(v, f) -> bool: an extra acceptance test (manifold, no self-intersections); a trial
-    that fails it counts as too aggressive, so the search backs off to a milder target.
+    repair(v, f) -> (v, f): applied to every simplified mesh (fast-simplification can leave
+    non-manifold edges and vertices; the cleanup splits and closes them).
+    is_valid(v, f) -> bool: an extra acceptance test (closed oriented manifold); a trial that
+    fails it counts as too aggressive, so the search backs off to a milder target.
+    `passing` lists every accepted trial, fewest faces first, for a final check by the caller.
     """
     probe = probe or ErrorProbe(v, f)
     n0 = len(f)
     trials: list[dict] = []
+    passing: list[tuple[np.ndarray, np.ndarray, float]] = []
     best = (v, f, 0.0)  # the cleaned mesh itself: error 0, always valid
     cap = n0 if max_faces is None else min(n0, max_faces)
 
+    def make(src, target, scale):
+        sv, sf = simplify_to_count(src[0], src[1], target, scale)
+        if repair is not None:
+            sv, sf = repair(sv, sf)
+        return sv, sf
+
     def trial(src, target):
-        sv, sf = simplify_to_count(src[0], src[1], target, max_error_abs)
+        sv, sf = make(src, target, max_error_abs)
         err = probe(sv, sf, stop_above=max_error_abs)
         ok = err <= max_error_abs and (is_valid is None or is_valid(sv, sf))
         trials.append({"target": int(target), "faces": int(len(sf)), "error": err, "ok": bool(ok)})
-        if not ok and err <= max_error_abs and src[1] is not f:
-            # invalid (not too coarse) from a cascaded source: retry from the cleaned mesh
+        stalled = len(sf) > 1.5 * target
+        if src[1] is not f and ((not ok and err <= max_error_abs) or (ok and stalled)):
+            # invalid but not too coarse, or stuck short of the target, from a cascaded source:
+            # retry from the cleaned mesh
             return trial((v, f), target)
+        if ok:
+            passing.append((sv, sf, err))
         return ok, (sv, sf, err)
 
+    def result(b):
+        passing.sort(key=lambda m: len(m[1]))
+        return SearchResult(b[0], b[1], b[2], trials, passing + [(v, f, 0.0)])
+
     if cap < n0:  # the face cap binds first: that mesh is the starting point whatever its error
-        for widen in (1, 4, 16, 64, 256, 1024):  # the collapse schedule must reach the cap
-            sv, sf = simplify_to_count(v, f, cap, max(max_error_abs, 1e-12) * widen)
-            if len(sf) <= cap and (is_valid is None or is_valid(sv, sf)):
-                break
+        sv, sf = make((v, f), cap, max(max_error_abs, 1e-12))
         err = probe(sv, sf)
         trials.append({"target": int(cap), "faces": int(len(sf)), "error": err, "ok": True})
         best = (sv, sf, err)
+        passing.append(best)
         if err > max_error_abs:
-            return SearchResult(sv, sf, err, trials)
+            return result(best)
     if max_error_abs <= 0:
-        return SearchResult(best[0], best[1], best[2], trials)
+        return result(best)
 
     # gallop down
     hi = len(best[1])  # passing face count
@@ -152,4 +177,4 @@ def error_bounded_simplify(
             best, hi = res, len(res[1])
         else:
             lo = target
-    return SearchResult(best[0], best[1], best[2], trials)
+    return result(best)
