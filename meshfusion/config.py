@@ -166,7 +166,17 @@ class RunConfig:
     threads: int = 1
     """CPU threads for torch (results are reproducible for a fixed thread count; at these sizes 2 threads were no faster than 1)."""
     prior: str = "toy"
-    """2D diffusion prior: "toy" is the embedded toy-world prior (no downloads)."""
+    """2D diffusion prior: "toy" (the embedded toy-world prior, no downloads), "sd:DIR" (a local Stable Diffusion folder) or "if:DIR" (DeepFloyd IF stage I)."""
+    prior_dtype: str = "auto"
+    """Diffusers priors: auto (fp32 on CPU, fp16 on CUDA), fp32, fp16 or bf16 (fp16/bf16 on CUDA only)."""
+    prior_attention_slicing: bool = False
+    """Diffusers priors: compute attention in slices (less memory, a little slower)."""
+    prior_cpu_offload: bool = False
+    """Diffusers priors: keep each model on the CPU until it runs (CUDA only, needs accelerate)."""
+    prior_negative_prompt: str = ""
+    """Diffusers priors: the negative prompt of classifier-free guidance."""
+    prior_perp_neg: bool = False
+    """Diffusers priors: Perp-Neg view guidance against the Janus problem (4 UNet calls per render instead of 2)."""
     stage1: Stage1Config = field(default_factory=Stage1Config)
     """Stage 1 settings (coarse NeRF)."""
     stage2: Stage2Config = field(default_factory=Stage2Config)

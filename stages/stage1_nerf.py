@@ -25,15 +25,14 @@ class CoarseNeRFStage:
 
     def __init__(self, ctx: StageContext):
         from meshfusion.fields.voxel_field import VoxelField, VoxelFieldConfig
-        from meshfusion.priors import load_prior
+        from meshfusion.priors import prior_from_config
 
         self.ctx = ctx
         self.cfg = cfg = ctx.config.stage1
         self.total_steps = cfg.steps
         self.device = torch.device(ctx.device)
         torch.set_num_threads(ctx.config.threads)
-        kwargs = {"use_camera": cfg.camera_condition} if ctx.config.prior == "toy" else {}
-        self.prior = load_prior(ctx.config.prior, ctx.device, **kwargs)
+        self.prior = prior_from_config(ctx.config, use_camera=cfg.camera_condition)
         self.prior.validate(ctx.prompt)
         self.field = VoxelField(
             VoxelFieldConfig(resolution=cfg.grid_res_start, blob_density=cfg.blob_density, blob_radius=cfg.blob_radius),
@@ -121,7 +120,7 @@ class CoarseNeRFStage:
             return {"loss": float("nan"), "recovered": 1.0}
         if step % 10 == 0:
             self.good = self._snapshot()
-        return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "alpha": float(out["alpha"].mean()),
+        return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "alpha": float(out["alpha"].detach().mean()),
                 "skipped": float(out["skipped_fraction"])}
 
     def _recover(self, step: int) -> None:
@@ -145,7 +144,6 @@ class CoarseNeRFStage:
     def load_state_tensors(self, tensors: dict[str, torch.Tensor], meta: dict) -> None:
         from meshfusion.checkpoint import load_state_strict, optimizer_from_tensors, split_prefix
 
-        self.field.load_state_dict(split_prefix(tensors, "field"))
         load_state_strict(self.field, split_prefix(tensors, "field"), "stage1 field")
         self.good = split_prefix(tensors, "good")
         self.lr_scale, self.grown = meta["lr_scale"], meta["grown"]

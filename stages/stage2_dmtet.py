@@ -42,7 +42,7 @@ class DMTetStage:
 
         from meshfusion.fields.artifact import FIELD_FILE, load_field
         from meshfusion.geometry.tetgrid import adaptive_tet_grid, regular_tet_grid
-        from meshfusion.priors import load_prior
+        from meshfusion.priors import prior_from_config
 
         self.ctx = ctx
         self.cfg = cfg = ctx.config.stage2
@@ -53,8 +53,7 @@ class DMTetStage:
             raise ValueError("stage 2 needs stage 1's field (stage1/field.safetensors): run stage 1 first")
         self.field, meta = load_field(Path(ctx.input_dir) / FIELD_FILE, ctx.device)
         self.level = float(meta["level"])
-        kwargs = {"use_camera": cfg.camera_condition} if ctx.config.prior == "toy" else {}
-        self.prior = load_prior(ctx.config.prior, ctx.device, **kwargs)
+        self.prior = prior_from_config(ctx.config, use_camera=cfg.camera_condition)
         coarse = trimesh.load(ctx.input_mesh, force="mesh") if ctx.input_mesh else None
         lo, hi = self._box(coarse)
         if cfg.tet_grid == "adaptive":

@@ -210,7 +210,12 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
     probe = ErrorProbe(v, f)
 
     def repair_trial(tv, tf):
-        """Split/close what the simplifier left non-manifold (no floater removal: fraction 0)."""
+        """Split/close what the simplifier left non-manifold (no floater removal: fraction 0).
+        Skipped when every edge already has two opposite faces (bow-tie vertices, rare here, are
+        caught by the final manifold3d check)."""
+        e = repair.group_edges(tf, len(tv))
+        if (e.count == 2).all() and not (e.u[e.order[e.start]] == e.u[e.order[e.start + 1]]).any():
+            return tv, tf
         try:
             rv, rf, _, _, _, _ = cleanup(tv, tf, None, 0.0, {})
         except MeshInputError:

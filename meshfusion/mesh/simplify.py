@@ -32,7 +32,7 @@ class ErrorProbe:
 
     vertices: np.ndarray  # [V, 3] reference
     faces: np.ndarray  # [F, 3]
-    n_samples: int = 20000
+    n_samples: int = 16000
     seed: int = 0
     query: SurfaceQuery = field(init=False)
     ref_points: np.ndarray = field(init=False)
@@ -100,7 +100,7 @@ def error_bounded_simplify(
     probe: ErrorProbe | None = None,
     repair: Callable[[np.ndarray, np.ndarray], Mesh] | None = None,
     min_faces: int = 4,
-    ratio_stop: float = 1.25,  # bisection stops at this hi/lo ratio (1.08 below 5000 faces: cheap)
+    ratio_stop: float = 1.25,  # bisection stops at this hi/lo ratio (1.15 below 5000 faces: cheap)
 ) -> SearchResult:
     """Fewest faces within max_error_abs (two-sided Hausdorff) of (v, f), capped at max_faces.
 
@@ -156,7 +156,8 @@ def error_bounded_simplify(
     hi = len(best[1])  # passing face count
     lo = None  # failing face count
     while True:
-        target = max(min_faces, hi // 4)
+        # a big mesh first drops 16x (a noisy 300k-face surface is far finer than its error bound)
+        target = max(min_faces, hi // (16 if hi > 50000 and not trials else 4))
         if target >= hi:
             break
         ok, res = trial(best, target)
@@ -168,7 +169,7 @@ def error_bounded_simplify(
             lo = target
             break
     # bisect in log face count between lo (fail) and hi (pass)
-    while lo is not None and hi / lo > (ratio_stop if hi > 5000 else 1.08):
+    while lo is not None and hi / lo > (ratio_stop if hi > 5000 else 1.15):
         target = int(round(np.sqrt(hi * lo)))
         if target >= hi or target <= lo:
             break

@@ -50,6 +50,19 @@ def load_prior(prior_name: str, device: str = "cpu", **kwargs):
     return diffusers_prior.load_diffusers_prior(kind, folder, device=device)
 
 
+def prior_from_config(config, use_camera: bool = True):
+    """The prior a run asks for (``config`` is a RunConfig), with its device and memory options."""
+    kind, folder = parse_prior_name(config.prior)
+    if kind == "toy":
+        return load_prior("toy", config.device, use_camera=use_camera)
+    from meshfusion.priors import diffusers_prior
+
+    return diffusers_prior.load_diffusers_prior(
+        kind, folder, device=config.device, dtype=None if config.prior_dtype == "auto" else config.prior_dtype,
+        attention_slicing=config.prior_attention_slicing, cpu_offload=config.prior_cpu_offload,
+        negative_prompt=config.prior_negative_prompt, perp_neg=config.prior_perp_neg)
+
+
 def check_prior_available(prior_name: str) -> None:
     """Cheap check, before a run folder is created, that the prior's weights are there."""
     kind, folder = parse_prior_name(prior_name)
