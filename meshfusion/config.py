@@ -73,11 +73,11 @@ class Stage1Config:
     """Probability that a step renders unshaded albedo (else shaded, see textureless_probability)."""
     textureless_probability: float = 0.0
     """Probability of a textureless (white, shaded) render (DreamFusion §3.2; the toy prior never saw white versions of coloured prompts)."""
-    lambda_opacity: float = 0.02
+    lambda_opacity: float = 0.3
     """Weight of the opacity sparsity loss."""
-    lambda_entropy: float = 0.05
+    lambda_entropy: float = 0.3
     """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1)."""
-    lambda_orientation: float = 0.01
+    lambda_orientation: float = 0.05
     """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
     lambda_tv: float = 0.02
     """Weight of the total variation of the density grid."""
