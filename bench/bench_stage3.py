@@ -51,6 +51,10 @@ def make_inputs(folder: Path, res: int) -> list[Path]:
 
 
 def _rss_mb() -> float:
+    """Peak resident memory of this process (VmHWM: reset at exec, unlike ru_maxrss)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024.0
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -147,15 +151,18 @@ def main():
 
             n_in = len(trimesh.load(inp, process=False).faces)
             mf = min((_spawn("meshfusion", inp, tmp / "mf.ply") for _ in range(args.repeats)), key=lambda r: r["seconds"])
-            # errors are measured against the input (the mesh both tools were given)
-            q = _assess(str(tmp / "mf.ply"), str(inp))
+            # errors are measured against meshfusion's cleaned mesh (the input without its floaters,
+            # which both pipelines remove), the same reference for both tools
+            ref = str(tmp / "mf.ply.cleaned.ply")
+            q = _assess(str(tmp / "mf.ply"), ref)
             rows.append(("meshfusion", inp.stem, n_in, mf, q))
             if have_pml:
                 pm = min((_spawn("pymeshlab", inp, tmp / "pm.ply", mf["faces"]) for _ in range(args.repeats)), key=lambda r: r["seconds"])
-                rows.append(("pymeshlab", inp.stem, n_in, pm, _assess(str(tmp / "pm.ply"), str(inp))))
+                rows.append(("pymeshlab", inp.stem, n_in, pm, _assess(str(tmp / "pm.ply"), ref)))
     print()
-    print(f"machine: {os.cpu_count()} CPU cores, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '2')}, best of {args.repeats}")
-    hdr = f"{'tool':11s} {'input':18s} {'faces in':>9s} {'faces out':>9s} {'time s':>7s} {'peak MB':>8s} {'(+imports)':>10s} {'Hausdorff':>10s} {'H/diag %':>8s} {'Chamfer':>9s} {'watertight':>10s} {'manifold3d':>10s} {'self-int':>8s} {'genus':>5s} {'comps':>5s}"
+    print(f"machine: {os.cpu_count()} CPU cores, OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', '2')}, best of {args.repeats}, "
+          f"load average {os.getloadavg()[0]:.1f}; peak MB = peak RSS minus the RSS after imports and loading")
+    hdr = f"{'tool':11s} {'input':18s} {'faces in':>9s} {'faces out':>9s} {'time s':>7s} {'peak MB':>8s} {'(+base)':>10s} {'Hausdorff':>10s} {'H/diag %':>8s} {'Chamfer':>9s} {'watertight':>10s} {'manifold3d':>10s} {'self-int':>8s} {'genus':>5s} {'comps':>5s}"
     print(hdr)
     print("-" * len(hdr))
     for tool, name, n_in, r, q in rows:

@@ -5,6 +5,7 @@ Regenerate after an intended change: `.venv/bin/python tests/test_mesh_golden.py
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from pathlib import Path
@@ -22,8 +23,13 @@ CASES = ["hole_40", "noisy_mc_torus", "dense_cube", "boxes_sharing_edge"]
 EXACT = ("watertight", "winding_consistent", "manifold3d", "genus", "components", "self_intersections")
 
 
+@functools.lru_cache(maxsize=1)
+def _corpus() -> dict:
+    return {c.name: c for c in corpus()}
+
+
 def _report(name: str) -> dict:
-    case = {c.name: c for c in corpus() if c.name == name}[name]
+    case = _corpus()[name]
     res = clean_mesh(case.mesh, max_error=0.005)
     q = quality_report(res.mesh, reference=res.cleaned, n_samples=10000)
     q["hausdorff_bound_relative"] = 0.005

@@ -127,6 +127,7 @@ class SurfaceQuery:
         self.sub_parent = parent  # [F']
         centroid = tri.mean(axis=1)
         self.radius = float(np.linalg.norm(tri - centroid[:, None], axis=2).max()) if len(tri) else 0.0
+        self.extent = float(np.linalg.norm(np.ptp(tri.reshape(-1, 3), axis=0))) if len(tri) else 0.0
         self.brute = len(tri) <= _BRUTE_FORCE_FACES
         if not self.brute:
             self.tree = cKDTree(centroid)
@@ -157,6 +158,15 @@ class SurfaceQuery:
                 break
             todo = todo[dk[:, -1] < best_d[todo] + self.radius]
             k = min(4 * k, n_sub)
+            if k > 1024 and len(todo):  # the few left: every triangle, a bounded batch at a time
+                step = max(1, 4_000_000 // n_sub)
+                for s in range(0, len(todo), step):
+                    sel = todo[s : s + step]
+                    d2 = _sq_dist(pts[sel][:, None, :], self.sub_tri[None])  # [m, F']
+                    j = np.argmin(d2, axis=1)
+                    best_d[sel] = np.sqrt(d2[np.arange(len(sel)), j])
+                    best_id[sel] = j
+                break
         return best_d, best_id
 
     def _batched(self, pts: np.ndarray, k: int, exact: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -177,7 +187,8 @@ class SurfaceQuery:
         est = self._batched(pts, k, exact=False)[0]  # upper bounds
         order = np.argsort(-est)
         best, i, block = 0.0, 0, 256
-        while i < len(order) and est[order[i]] > best and best <= stop_above:
+        slack = 1e-6 * self.extent  # float32 noise: not worth certifying
+        while i < len(order) and est[order[i]] > best * 1.001 + slack and best <= stop_above:
             sel = order[i : i + block]
             best = max(best, float(self._batched(pts[sel], k, exact=True)[0].max()))
             i += block

@@ -52,6 +52,11 @@ def _segment_hits_triangle(p0, p1, a, b, c, eps):
     d0 = np.einsum("ij,ij->i", p0 - a, n) / nn
     d1 = np.einsum("ij,ij->i", p1 - a, n) / nn
     crosses = ((d0 > eps) & (d1 < -eps)) | ((d0 < -eps) & (d1 > eps))
+    out = np.zeros(len(a), dtype=bool)
+    m = np.flatnonzero(crosses)  # most pairs stop here: the rest only for the few that cross
+    if len(m) == 0:
+        return out
+    p0, p1, a, b, c, n, nn, d0, d1 = p0[m], p1[m], a[m], b[m], c[m], n[m], nn[m], d0[m], d1[m]
     t = d0 / np.where(d0 - d1 == 0, 1, d0 - d1)
     x = p0 + t[:, None] * (p1 - p0)
     # inside test with a margin: all three edge functions strictly positive
@@ -59,7 +64,8 @@ def _segment_hits_triangle(p0, p1, a, b, c, eps):
     for u, v in ((a, b), (b, c), (c, a)):
         s = np.einsum("ij,ij->i", np.cross(v - u, x - u), n) / nn
         inside &= s > eps * np.linalg.norm(v - u, axis=1)
-    return crosses & inside
+    out[m] = inside
+    return out
 
 
 def _tri_tri_disjoint_vertices(t1: np.ndarray, t2: np.ndarray, eps: float) -> np.ndarray:
@@ -76,6 +82,11 @@ def _tri_tri_disjoint_vertices(t1: np.ndarray, t2: np.ndarray, eps: float) -> np
     straddle2 = (d2.max(axis=1) > 0) & (d2.min(axis=1) < 0)
     straddle1 = (d1.max(axis=1) > 0) & (d1.min(axis=1) < 0)
     ok = straddle1 & straddle2
+    out = np.zeros(len(t1), dtype=bool)
+    m = np.flatnonzero(ok)  # intervals only for pairs that straddle each other's planes
+    if len(m) == 0:
+        return out
+    t1, t2, d1, d2, n1, n2 = t1[m], t2[m], d1[m], d2[m], n1[m], n2[m]
     line = np.cross(n1, n2)
 
     def interval(t, d):
@@ -99,7 +110,8 @@ def _tri_tri_disjoint_vertices(t1: np.ndarray, t2: np.ndarray, eps: float) -> np
     lo2, hi2 = interval(t2, d2)
     scale = np.linalg.norm(line, axis=1)
     overlap = (np.minimum(hi1, hi2) - np.maximum(lo1, lo2)) > eps * np.maximum(scale, 1e-300)
-    return ok & overlap
+    out[m] = overlap
+    return out
 
 
 def self_intersecting_pairs(vertices: np.ndarray, faces: np.ndarray, eps_rel: float = 1e-9) -> np.ndarray:

@@ -174,8 +174,8 @@ def error_bounded_simplify(
         if target >= hi or target <= lo:
             break
         ok, res = trial(best, target)
-        if ok:
+        if ok and len(res[1]) < hi:
             best, hi = res, len(res[1])
-        else:
+        else:  # too coarse, invalid, or the simplifier stalled at no fewer faces than hi
             lo = target
     return result(best)
