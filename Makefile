@@ -61,4 +61,4 @@ bench: setup
 	@set -e; for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f; done
 
 stability: setup
-	$(BIN)/python -m pytest -q -m slow
+	$(BIN)/python -m meshfusion.eval.stability --out bench_out/stability
