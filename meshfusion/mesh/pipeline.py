@@ -20,6 +20,9 @@ from meshfusion.mesh.io import MeshInputError
 from meshfusion.mesh.simplify import ErrorProbe, error_bounded_simplify
 
 
+SEARCH_SAFETY = 0.9
+
+
 @dataclass
 class CleanResult:
     mesh: "trimesh.Trimesh"  # noqa: F821  final: cleaned and simplified
@@ -222,8 +225,10 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
             return tv, tf
         return rv, rf
 
+    # the search's Hausdorff is sample-based (it can miss the worst point by a few %): aim at
+    # 90% of the bound so that a dense independent measurement stays within it
     search = error_bounded_simplify(
-        v, f, max_error * diag, max_faces=max_faces, is_valid=is_closed_oriented_manifold, probe=probe, repair=repair_trial
+        v, f, SEARCH_SAFETY * max_error * diag, max_faces=max_faces, is_valid=is_closed_oriented_manifold, probe=probe, repair=repair_trial
     )
     # final guarantee: the fewest-faces passing trial whose manifold3d round trip is valid and
     # free of self-intersections (checked here, on small meshes, not in every trial)
