@@ -153,14 +153,12 @@ class CoarseNeRFStage:
 
     # -- artifact -----------------------------------------------------------------------------
     def finish(self, stage_dir: Path) -> Path:
-        import json
-
         import numpy as np
         import trimesh
 
         from meshfusion.fields.artifact import FIELD_FILE, save_field
         from meshfusion.fields.extract import extract_mesh
-        from meshfusion.render.preview import save_four_views, save_turntable
+        from meshfusion.render.preview import save_stage_mesh
 
         self.field.update_occupancy()
         coarse = extract_mesh(self.field, n_samples=self.cfg.n_samples)
@@ -180,22 +178,16 @@ class CoarseNeRFStage:
             "nan_recoveries": self.nan_recoveries,
         }
         save_field(stage_dir / FIELD_FILE, self.field, coarse.level, stats)
-        out = stage_dir / "mesh.glb"
-        mesh.export(out)
-        mesh.export(stage_dir / "mesh.ply")
-        save_four_views(mesh, stage_dir / "preview.png")
-        save_turntable(mesh, stage_dir / "turntable.gif")
-        (stage_dir / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+        out = save_stage_mesh(mesh, stage_dir, stats)
         self.ctx.logger.info(f"stage1: {stats}")
         return out
 
 
 def preflight(config, prompt: str) -> None:
     """Before anything is written: the prior's weights exist and the prompt is one it can represent."""
-    from meshfusion.priors import check_prior_available, validate_prompt
+    from meshfusion.priors import preflight_prompt_and_prior
 
-    check_prior_available(config.prior)
-    validate_prompt(config.prior, prompt)
+    preflight_prompt_and_prior(config, prompt)
 
 
 def build(ctx: StageContext) -> CoarseNeRFStage:

@@ -14,7 +14,6 @@ and spans orders of magnitude (a linear difference saturates a few voxels from t
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -166,7 +165,7 @@ class DMTetStage:
     def finish(self, stage_dir: Path) -> Path:
         import trimesh
 
-        from meshfusion.render.preview import save_four_views, save_turntable
+        from meshfusion.render.preview import save_stage_mesh
 
         with torch.no_grad():
             mv, faces = self.surface()
@@ -175,24 +174,18 @@ class DMTetStage:
             raise RuntimeError("stage 2 ended with an empty surface")
         vc = (colours.cpu().numpy() * 255).round().astype(np.uint8)
         mesh = trimesh.Trimesh(mv.cpu().numpy(), faces.cpu().numpy(), vertex_colors=vc, process=False)
-        out = stage_dir / "mesh.glb"
-        mesh.export(out)
-        mesh.export(stage_dir / "mesh.ply")
-        save_four_views(mesh, stage_dir / "preview.png")
-        save_turntable(mesh, stage_dir / "turntable.gif")
         stats = {"tet_grid": self.cfg.tet_grid, "tet_vertices": self.grid.num_vertices, "tets": self.grid.num_tets,
                  "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight)}
-        (stage_dir / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+        out = save_stage_mesh(mesh, stage_dir, stats)
         self.ctx.logger.info(f"stage2: {stats}")
         return out
 
 
 def preflight(config, prompt: str) -> None:
     """Before anything is written: the prior's weights exist and the prompt is one it can represent."""
-    from meshfusion.priors import check_prior_available, validate_prompt
+    from meshfusion.priors import preflight_prompt_and_prior
 
-    check_prior_available(config.prior)
-    validate_prompt(config.prior, prompt)
+    preflight_prompt_and_prior(config, prompt)
 
 
 def build(ctx: StageContext) -> DMTetStage:

@@ -76,3 +76,9 @@ def check_prior_available(prior_name: str) -> None:
     from meshfusion.priors import diffusers_prior
 
     diffusers_prior.validate_folder(kind, folder)
+
+
+def preflight_prompt_and_prior(config, prompt: str) -> None:
+    """A stage's preflight: before anything is written, the prior's weights exist and it can represent the prompt."""
+    check_prior_available(config.prior)
+    validate_prompt(config.prior, prompt)

@@ -119,3 +119,17 @@ def save_turntable(mesh, path: Path, size: int = 128, frames: int = 24, elevatio
     path = Path(path)
     pil[0].save(path, save_all=True, append_images=pil[1:], duration=80, loop=0)
     return path
+
+
+def save_stage_mesh(mesh, stage_dir: Path, stats: dict) -> Path:
+    """A stage's artifact: mesh.glb + mesh.ply (vertex colours), preview.png, turntable.gif, stats.json."""
+    import json
+
+    stage_dir = Path(stage_dir)
+    out = stage_dir / "mesh.glb"
+    mesh.export(out)
+    mesh.export(stage_dir / "mesh.ply")
+    save_four_views(mesh, stage_dir / "preview.png")
+    save_turntable(mesh, stage_dir / "turntable.gif")
+    (stage_dir / "stats.json").write_text(json.dumps(stats, indent=2) + "\n")
+    return out
