@@ -107,10 +107,3 @@ def make_scheduler():
 
 def count_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
-
-
-def cosine_alphas_cumprod(num_steps: int = 1000) -> torch.Tensor:
-    """ᾱ_t of the scheduler (read from diffusers so training, sampling and SDS agree)."""
-    return make_scheduler().alphas_cumprod.float()
-
-
