@@ -4,6 +4,8 @@ Recipe (calibrated on this 2-core CPU): 32×32 images, ε-prediction with the co
 schedule, batch 64, AdamW 4e-4 after a 200-step warm-up, EMA of the weights, 12% text dropout and
 10% camera dropout for classifier-free guidance. Training is bounded by wall time (``--minutes``);
 checkpoints every 200 steps make it resumable (the same command continues where it stopped).
+One torch thread by default: on this 2-core machine with other jobs running, two OpenMP threads
+were 2-3× slower per step than one (measured 8 s vs 3 s per batch-64 step under load).
 """
 
 from __future__ import annotations
