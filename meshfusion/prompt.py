@@ -100,9 +100,3 @@ def parse_toy_prompt(prompt: str) -> ToyPrompt:
 def view_prompt(prompt: ToyPrompt, azimuth_deg: float, elevation_deg: float) -> ToyPrompt:
     """The prompt with the view-dependent suffix for a camera (DreamFusion §3.2)."""
     return prompt.with_view(view_word(azimuth_deg, elevation_deg))
-
-
-def slug(prompt: str) -> str:
-    """A folder name for a prompt: lower case, words joined by '-'."""
-    s = re.sub(r"[^a-z0-9]+", "-", prompt.lower()).strip("-")
-    return s[:80] or "prompt"

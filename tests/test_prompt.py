@@ -3,7 +3,7 @@
 import pytest
 
 from meshfusion.errors import UserError
-from meshfusion.prompt import parse_toy_prompt, slug, view_prompt
+from meshfusion.prompt import parse_toy_prompt, view_prompt
 from meshfusion.toyworld.world import ToyPrompt, view_word
 
 
@@ -62,7 +62,3 @@ def test_view_words_follow_dreamfusion(az, el, word):
 
 def test_view_prompt_adds_the_camera_view():
     assert view_prompt(ToyPrompt("cube", "red"), 180, 5).caption() == "a red cube, back view"
-
-
-def test_slug():
-    assert slug("A red Cube!") == "a-red-cube"

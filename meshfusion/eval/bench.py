@@ -64,7 +64,8 @@ def run_one(cfg: BenchConfig, prompt: str, seed: int, out_root: Path) -> dict:
 
     from meshfusion.eval.evaluator import load_evaluator
     from meshfusion.eval.run_eval import evaluate_run
-    from meshfusion.prompt import parse_toy_prompt, slug
+    from meshfusion.prompt import parse_toy_prompt
+    from meshfusion.run_folder import slugify as slug
 
     out = out_root / slug(cfg.name) / f"{slug(prompt)}-s{seed}"
     cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--preset", cfg.preset, "--stages", cfg.stages,

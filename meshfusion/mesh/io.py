@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from meshfusion.atomic import atomic_write_bytes
 from meshfusion.errors import UserError
 
 READ_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
@@ -113,20 +113,6 @@ def check_writable(path) -> None:
         raise MeshInputError(f"cannot write to {path}")
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent if str(path.parent) else ".", prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def export_mesh(mesh, path) -> None:
     """Write .glb (vertex colours as COLOR_0), .obj or .ply atomically (temp file + rename)."""
     path = Path(path)
@@ -139,7 +125,7 @@ def export_mesh(mesh, path) -> None:
     if isinstance(data, str):
         data = data.encode()
     try:
-        _atomic_write(path, data)
+        atomic_write_bytes(path, data)
     except OSError as e:
         raise MeshInputError(f"cannot write {path}: {_one_line(e)}") from None
 
@@ -148,7 +134,7 @@ def write_report(report: dict, path) -> None:
     """Write a quality/cleanup report as indented JSON, atomically."""
     path = Path(path)
     try:
-        _atomic_write(path, (json.dumps(report, indent=2, sort_keys=True, default=_json_default) + "\n").encode())
+        atomic_write_bytes(path, (json.dumps(report, indent=2, sort_keys=True, default=_json_default) + "\n").encode())
     except OSError as e:
         raise MeshInputError(f"cannot write {path}: {_one_line(e)}") from None
 
