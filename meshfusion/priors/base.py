@@ -46,6 +46,24 @@ def sds_weight(alphas_cumprod_t: torch.Tensor, kind: str) -> torch.Tensor:
     raise ValueError(f"unknown SDS weighting {kind!r}; choose sds, uniform or snr")
 
 
+def sample_timesteps(batch: int, t_range: tuple[float, float], num_train_timesteps: int, generator: torch.Generator | None) -> torch.Tensor:
+    """t ~ U(t_range) as integer diffusion steps [B] (t_range in fractions of the schedule)."""
+    lo, hi = int(t_range[0] * num_train_timesteps), int(t_range[1] * num_train_timesteps)
+    return torch.randint(lo, max(hi, lo + 1), (batch,), generator=generator)
+
+
+def sds_gradient(
+    eps_hat: torch.Tensor, noise: torch.Tensor, alphas_cumprod_t: torch.Tensor, weighting: str, grad_clip: float | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The SDS gradient w(t) (ε̂ − ε) [B, ...], each image's norm clipped to ``grad_clip``, and those norms [B]."""
+    grad = sds_weight(alphas_cumprod_t, weighting) * (eps_hat - noise)
+    norms = grad.flatten(1).norm(dim=1)
+    if grad_clip is not None:
+        grad = grad * (grad_clip / norms.clamp_min(grad_clip)).view(-1, *([1] * (grad.dim() - 1)))
+        norms = norms.clamp_max(grad_clip)
+    return torch.nan_to_num(grad), norms
+
+
 def check_images(images: torch.Tensor) -> None:
     if images.dim() != 4 or images.shape[1] != 3:
         raise PriorInputError(f"SDS expects images [B, 3, H, W], got {tuple(images.shape)}")

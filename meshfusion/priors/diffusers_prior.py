@@ -30,7 +30,7 @@ import torch.nn.functional as F
 
 from meshfusion.cameras import Cameras
 from meshfusion.errors import UserError
-from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sds_weight
+from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sample_timesteps, sds_gradient
 from meshfusion.prompt import check_prompt_text
 from meshfusion.toyworld.world import view_word
 
@@ -401,20 +401,13 @@ class DiffusersPrior(Prior):
         if tc.weights.shape[0] != b:
             raise ValueError(f"conditioning is for {tc.weights.shape[0]} renders, got {b} images")
         x = self._to_model_space(images, generator)  # [B, C, h, w] with gradient
-        n = self.num_train_timesteps
-        lo, hi = int(t_range[0] * n), int(t_range[1] * n)
-        t = torch.randint(lo, max(hi, lo + 1), (b,), generator=generator).to(self.device)
+        t = sample_timesteps(b, t_range, self.num_train_timesteps, generator).to(self.device)
         noise = torch.randn(x.shape, generator=generator, dtype=torch.float32).to(self.device)
         a = self.alphas_cumprod[t].view(-1, 1, 1, 1)  # [B, 1, 1, 1]
         with torch.no_grad():
             x_t = (a.sqrt() * x.detach().float() + (1 - a).sqrt() * noise).to(self.dtype)
             eps_hat = self._guided_eps(x_t, t, tc, guidance_scale)
-            grad = sds_weight(a, weighting) * (eps_hat - noise)  # [B, C, h, w]
-            norms = grad.flatten(1).norm(dim=1)
-            if grad_clip is not None:
-                grad = grad * (grad_clip / norms.clamp_min(grad_clip)).view(-1, 1, 1, 1)
-                norms = norms.clamp_max(grad_clip)
-            grad = torch.nan_to_num(grad)
+            grad, norms = sds_gradient(eps_hat, noise, a, weighting, grad_clip)  # [B, C, h, w], [B]
         # d/dx of 0.5 ||x − sg(x − g)||² is g: the SDS gradient without the UNet Jacobian (DreamFusion eq. 3).
         x = x.float()
         target = (x - grad).detach()

@@ -10,7 +10,7 @@ import torch.nn.functional as F
 
 from meshfusion.cameras import Cameras
 from meshfusion.errors import UserError
-from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sds_weight
+from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sample_timesteps, sds_gradient
 from meshfusion.priors.toy_model import RESOLUTION, ToyDiffusionModel, camera_features, make_scheduler, prompt_tokens
 from meshfusion.prompt import parse_toy_prompt, view_prompt
 
@@ -84,8 +84,7 @@ class ToyPrior(Prior):
             images = F.interpolate(images, size=(self.resolution,) * 2, mode="bilinear", align_corners=False, antialias=True)
         x = images * 2 - 1  # [B, 3, H, W] model space
         tokens, cam = cond.data
-        lo, hi = int(t_range[0] * 1000), int(t_range[1] * 1000)
-        t = torch.randint(lo, max(hi, lo + 1), (b,), generator=generator).to(self.device)
+        t = sample_timesteps(b, t_range, self.alphas_cumprod.shape[0], generator).to(self.device)
         noise = torch.randn(x.shape, generator=generator).to(self.device)
         a = self.alphas_cumprod[t].view(-1, 1, 1, 1)
         with torch.no_grad():
@@ -93,12 +92,7 @@ class ToyPrior(Prior):
             eps = self.model(torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([tokens, torch.zeros_like(tokens)]), torch.cat([cam, cam]))
             eps_c, eps_u = eps.chunk(2)
             eps_hat = eps_u + guidance_scale * (eps_c - eps_u)
-            grad = sds_weight(a, weighting) * (eps_hat - noise)  # [B, 3, H, W]
-            norms = grad.flatten(1).norm(dim=1)
-            if grad_clip is not None:
-                grad = grad * (grad_clip / norms.clamp_min(grad_clip)).view(-1, 1, 1, 1)
-                norms = norms.clamp_max(grad_clip)
-            grad = torch.nan_to_num(grad)
+            grad, norms = sds_gradient(eps_hat, noise, a, weighting, grad_clip)  # [B, 3, H, W], [B]
         # d/dx of 0.5 ||x − (x − g)||² is g: the SDS gradient without the UNet Jacobian.
         target = (x - grad).detach()
         loss = 0.5 * F.mse_loss(x, target, reduction="sum") / b
