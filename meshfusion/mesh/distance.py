@@ -107,27 +107,29 @@ class SurfaceQuery:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, split_factor: float = 1.5):
         self.vertices = np.asarray(vertices, dtype=np.float64)  # [V, 3]
         self.faces = np.asarray(faces, dtype=np.int64)  # [F, 3]
-        self.tri = self.vertices[self.faces]  # [F, 3, 3]
         self.center = self.vertices.mean(axis=0) if len(self.vertices) else np.zeros(3)
-        tri, parent = self.tri - self.center, np.arange(len(self.faces))
+        local = (self.vertices - self.center).astype(np.float32)
+        tri, parent = local[self.faces], np.arange(len(self.faces))  # [F, 3, 3] centred float32
         if len(tri) > _BRUTE_FORCE_FACES:
-            edge = np.linalg.norm(tri - tri[:, [1, 2, 0]], axis=2).max(axis=1)  # [F] longest edge
+            e2 = np.stack([_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0]), _dot(tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 1]),
+                           _dot(tri[:, 0] - tri[:, 2], tri[:, 0] - tri[:, 2])], axis=1)
+            edge = np.sqrt(e2.max(axis=1))  # [F] longest edge
             h = split_factor * max(float(np.median(edge)), 1e-30)
             n_split = np.minimum(np.ceil(edge / h).astype(np.int64), 64)
             if (n_split > 1).any():
                 parts, parents = [tri[n_split <= 1]], [parent[n_split <= 1]]
                 for n in np.unique(n_split[n_split > 1]):
                     sel = np.flatnonzero(n_split == n)
-                    pat = _subdivision_pattern(int(n))  # [n^2, 3, 3]
+                    pat = _subdivision_pattern(int(n)).astype(np.float32)  # [n^2, 3, 3]
                     sub = np.einsum("skc,fcd->fskd", pat, tri[sel]).reshape(-1, 3, 3)
                     parts.append(sub)
                     parents.append(np.repeat(sel, len(pat)))
                 tri, parent = np.concatenate(parts), np.concatenate(parents)
-        self.sub_tri = tri.astype(np.float32)  # [F', 3, 3] centred
+        self.sub_tri = tri  # [F', 3, 3] centred
         self.sub_parent = parent  # [F']
         centroid = tri.mean(axis=1)
-        self.radius = float(np.linalg.norm(tri - centroid[:, None], axis=2).max()) if len(tri) else 0.0
-        self.extent = float(np.linalg.norm(np.ptp(tri.reshape(-1, 3), axis=0))) if len(tri) else 0.0
+        self.radius = float(np.sqrt(_dot(tri - centroid[:, None], tri - centroid[:, None]).max())) if len(tri) else 0.0
+        self.extent = float(np.linalg.norm(np.ptp(self.vertices, axis=0))) if len(tri) else 0.0  # a slack scale only
         self.brute = len(tri) <= _BRUTE_FORCE_FACES
         if not self.brute:
             self.tree = cKDTree(centroid)
@@ -200,7 +202,7 @@ class SurfaceQuery:
         points = np.asarray(points, dtype=np.float64)
         _, sid = self._batched(self._local(points), k, exact=False)
         face = self.sub_parent[sid]
-        t = self.tri[face]
+        t = self.vertices[self.faces[face]]
         q, bary = closest_point_on_triangles(points, t[:, 0], t[:, 1], t[:, 2])
         return np.linalg.norm(q - points, axis=1), face, bary
 

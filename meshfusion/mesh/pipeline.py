@@ -20,7 +20,7 @@ from meshfusion.mesh.io import MeshInputError
 from meshfusion.mesh.simplify import ErrorProbe, error_bounded_simplify
 
 
-SEARCH_SAFETY = 0.9
+SEARCH_SAFETY = 0.85
 
 
 @dataclass
@@ -226,7 +226,8 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
         return rv, rf
 
     # the search's Hausdorff is sample-based (it can miss the worst point by a few %): aim at
-    # 90% of the bound so that a dense independent measurement stays within it
+    # 85% of the bound so that a dense independent measurement stays within it (at 90% one
+    # 100k-sample measurement read 0.504% against a 0.5% bound)
     search = error_bounded_simplify(
         v, f, SEARCH_SAFETY * max_error * diag, max_faces=max_faces, is_valid=is_closed_oriented_manifold, probe=probe, repair=repair_trial
     )

@@ -15,11 +15,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from meshfusion.mesh.distance import SurfaceQuery, sample_surface
 
 AGG = 3.0
+_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hausdorff")
 
 
 @dataclass
@@ -39,7 +42,8 @@ class ErrorProbe:
 
     def __post_init__(self):
         self.query = SurfaceQuery(self.vertices, self.faces)
-        used = np.unique(self.faces)
+        used = np.zeros(len(self.vertices), dtype=bool)
+        used[self.faces.ravel()] = True
         pts = self.vertices[used]
         if len(pts) > self.n_samples:  # a seeded subset of vertices keeps each trial cheap
             rng = np.random.default_rng(self.seed)
@@ -55,28 +59,33 @@ class ErrorProbe:
         if len(cand_pts) > 2 * self.n_samples:
             rng = np.random.default_rng(self.seed + 2)
             cand_pts = cand_pts[rng.choice(len(cand_pts), 2 * self.n_samples, replace=False)]
+        # the two directions run on two threads: the k-d tree queries and numpy's big array
+        # operations release the GIL (measured 1.35x on 2 cores)
+        forward = _POOL.submit(lambda: SurfaceQuery(v, f).max_distance(self.ref_points, stop_above=stop_above))
         d_back = self.query.max_distance(cand_pts, stop_above=stop_above)
-        if d_back > stop_above:
-            return d_back
-        return max(d_back, SurfaceQuery(v, f).max_distance(self.ref_points, stop_above=stop_above))
+        return max(d_back, forward.result())
 
 
 def simplify_to_count(v: np.ndarray, f: np.ndarray, target: int, error_scale: float) -> tuple[np.ndarray, np.ndarray]:
     """fast-simplification to `target` faces. Its collapse threshold grows as 1e-9 (iter + 3)^agg
     in squared length units, so the mesh is scaled to make `error_scale` 0.005 units: then the
     schedule means the same for any mesh size or unit. Quadrics sum the planes of every merged
-    face, so a big reduction can stall short of the target: the scale is then widened (x16)."""
+    face, so a big reduction can stall short of the target: the stalled mesh is then simplified
+    further with the scale widened (x16), rather than again from the input (measured: the redo
+    from the input doubled the time of a 300k-face mesh)."""
     import fast_simplification
 
     if target >= len(f):
         return v, f
     center = v.mean(axis=0)
+    base = 0.005 / error_scale if error_scale > 0 else 1.0
+    pv, pf = (v - center) * base, f.astype(np.int64)
     for widen in (1.0, 16.0, 256.0, 4096.0):
-        s = 0.005 / (error_scale * widen) if error_scale > 0 else 1.0
-        pv, pf = fast_simplification.simplify(((v - center) * s).astype(np.float32), f.astype(np.int64), target_count=int(target), agg=AGG)
+        pv, pf = fast_simplification.simplify((pv / widen).astype(np.float32), pf, target_count=int(target), agg=AGG)
+        pv, pf = pv.astype(np.float64) * widen, pf.astype(np.int64)
         if len(pf) <= 1.2 * target + 4:
             break
-    return pv.astype(np.float64) / s + center, pf.astype(np.int64)
+    return pv / base + center, pf
 
 
 @dataclass
@@ -100,7 +109,7 @@ def error_bounded_simplify(
     probe: ErrorProbe | None = None,
     repair: Callable[[np.ndarray, np.ndarray], Mesh] | None = None,
     min_faces: int = 4,
-    ratio_stop: float = 1.25,  # bisection stops at this hi/lo ratio (1.15 below 5000 faces: cheap)
+    ratio_stop: float = 1.25,  # bisection stops at this hi/lo ratio: at most 25% more faces than needed
 ) -> SearchResult:
     """Fewest faces within max_error_abs (two-sided Hausdorff) of (v, f), capped at max_faces.
 
@@ -156,8 +165,9 @@ def error_bounded_simplify(
     hi = len(best[1])  # passing face count
     lo = None  # failing face count
     while True:
-        # a big mesh first drops 16x (a noisy 300k-face surface is far finer than its error bound)
-        target = max(min_faces, hi // (16 if hi > 50000 and not trials else 4))
+        # a big mesh first drops 64x (a noisy 300k-face surface is far finer than its error bound;
+        # if that is too coarse, the bisection runs from the cleaned mesh)
+        target = max(min_faces, hi // (64 if hi > 50000 and not trials else 4))
         if target >= hi:
             break
         ok, res = trial(best, target)
@@ -169,7 +179,7 @@ def error_bounded_simplify(
             lo = target
             break
     # bisect in log face count between lo (fail) and hi (pass)
-    while lo is not None and hi / lo > (ratio_stop if hi > 5000 else 1.15):
+    while lo is not None and hi / lo > ratio_stop:
         target = int(round(np.sqrt(hi * lo)))
         if target >= hi or target <= lo:
             break
