@@ -11,7 +11,7 @@ BIN        := $(VENV)/bin
 STAMP      := $(VENV)/.meshfusion-installed
 DEMO_DIR   ?= runs/demo
 
-.PHONY: setup syslibs test demo bench stability
+.PHONY: setup syslibs testlibs test demo bench stability
 
 setup: syslibs $(STAMP)
 
@@ -46,7 +46,20 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --no-deps -e .
 	@touch $(STAMP)
 
-test: setup
+# The report test opens DIR/report.html in headless Chromium (Debian's chromium package).
+testlibs:
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then \
+	  :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  echo "installing headless Chromium for the report test: chromium"; \
+	  apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends chromium; \
+	else \
+	  echo "the tests need Chromium (the report test renders report.html headless)."; \
+	  echo "Install it, then rerun make:  sudo apt-get install chromium   (Debian/Ubuntu)"; \
+	  exit 1; \
+	fi
+
+test: setup testlibs
 	$(BIN)/python -m pytest -q
 
 demo: setup
@@ -60,5 +73,6 @@ bench: setup
 	$(BIN)/python -m pip install -q "pymeshlab>=2023.12"
 	@set -e; for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f; done
 
+# The failure-mode suite: measured rates, compared with the recorded ones (exit 1 if any got worse).
 stability: setup
 	$(BIN)/python -m meshfusion.eval.stability --out bench_out/stability

@@ -206,6 +206,10 @@ def _execute(out: Path, record: dict, plan: dict, modules: dict, config) -> int:
         preview = out / "preview.png"
         if preview.is_file():
             print(f"preview: {preview}")
+        if config.report:
+            from meshfusion.eval.report import write_run_report
+
+            print(f"report: {write_run_report(out)} (scores in {out / 'eval.json'})")
     return EXIT_OK
 
 
@@ -383,7 +387,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     rf.check_out_dir(out)
-    run_bench(out, quick=args.quick)
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    run_bench(out, quick=args.quick, workers=args.workers)
     print(f"table: {out / 'bench.md'} (also bench.csv, bench.json); chart: {out / 'bench.png'}")
     return EXIT_OK
 
@@ -452,7 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="accuracy against wall time over presets and stage combinations, with a chart")
     bench.add_argument("--out", metavar="DIR", required=True)
-    bench.add_argument("--quick", action="store_true", help="a small prompt set and two configurations (about 10 minutes)")
+    bench.add_argument("--quick", action="store_true", help="3 prompts, the fast preset, stages 1+3 and 1+2+3 (a few minutes)")
+    bench.add_argument("--workers", type=int, default=None, help="runs at once (default: one per CPU core, each with one torch thread)")
     bench.set_defaults(func=cmd_bench)
 
     prior = sub.add_parser("prior", help="the embedded toy prior: train it, sample from it")

@@ -177,6 +177,8 @@ class RunConfig:
     """Diffusers priors: the negative prompt of classifier-free guidance."""
     prior_perp_neg: bool = False
     """Diffusers priors: Perp-Neg view guidance against the Janus problem (4 UNet calls per render instead of 2)."""
+    report: bool = True
+    """Write DIR/report.html and DIR/eval.json when the run ends (previews, loss curves, timings and, for toy prompts, the accuracy; a few seconds)."""
     stage1: Stage1Config = field(default_factory=Stage1Config)
     """Stage 1 settings (coarse NeRF)."""
     stage2: Stage2Config = field(default_factory=Stage2Config)
@@ -191,9 +193,10 @@ RESUME_MAY_DIFFER: frozenset[str] = frozenset(
         "stage2.steps",
         "stage1.checkpoint_every",
         "stage2.checkpoint_every",
+        "report",
     }
 )
-"""Keys that may differ between the stored config and the one a resume asks for (step counts)."""
+"""Keys that may differ between the stored config and the one a resume asks for (step counts, the report)."""
 
 
 # --- introspection ------------------------------------------------------------------------------

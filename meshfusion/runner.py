@@ -19,6 +19,7 @@ The library never imports ``stages/``: the caller (the CLI, or a test) hands sta
 
 from __future__ import annotations
 
+import json
 import logging
 import random
 import resource
@@ -407,6 +408,21 @@ def _restore(session: _Session, ctx: StageContext, stage: Stage) -> tuple[int, d
     return int(meta["step"]), dict(meta.get("metrics") or {})
 
 
+METRICS_FILE = "metrics.json"  # per stage: [{"step": n, "loss": ..., ...}, ...], one entry per step
+
+
+def load_metrics_history(stage_dir: Path, upto: int | None = None) -> list[dict]:
+    """A stage's per-step metrics (empty if none); with `upto`, only the steps a resume keeps."""
+    path = Path(stage_dir) / METRICS_FILE
+    try:
+        history = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(history, list):
+        return []
+    return [h for h in history if isinstance(h, dict) and (upto is None or h.get("step", 0) <= upto)]
+
+
 def run_stage(session: _Session, number: int, module: StageModule, input_stage: int | None, prompt: str) -> Path:
     """Build, (resume,) loop, checkpoint and finish one stage; returns its final mesh path."""
     run_dir, record, config = session.run_dir, session.record, session.config
@@ -467,10 +483,12 @@ def run_stage(session: _Session, number: int, module: StageModule, input_stage: 
     every = _checkpoint_every(config, name, total)
     t0 = time.monotonic()
     progress = Progress(name, min(start, total), total, session.logger)
+    history = load_metrics_history(stage_dir, upto=start)  # the loss curves of the report
 
     def bookkeep(step: int) -> None:
         rec.update(step=step, wall_time_s=round(prior_wall + time.monotonic() - t0, 3),
                    peak_rss_mb=round(_peak_rss_mb(), 1), last_metrics=metrics)
+        ckpt.atomic_write_text(stage_dir / METRICS_FILE, json.dumps(history))
         session.save_record()
 
     try:
@@ -481,6 +499,7 @@ def run_stage(session: _Session, number: int, module: StageModule, input_stage: 
             out = stage.step(step)
             metrics = {k: float(v) for k, v in (out or {}).items()}
             step += 1
+            history.append({"step": step} | metrics)
             progress.update(step, metrics)
             if step % every == 0 and step < total:
                 _save(session, ctx, stage, step, metrics)

@@ -1,110 +1,175 @@
 """`meshfusion bench`: accuracy against wall time over presets, stage combinations and knobs.
 
-Every configuration runs the real pipeline (`meshfusion run` in a child process, so each run's time and
-memory are its own) over a prompt set and seeds, is scored by `meshfusion eval`, and becomes one point
-on the chart: Chamfer-L1 (lower is better), F-score and R-precision against mean wall time, with the
-Pareto front (no other point both faster and more accurate) drawn.
+Every configuration runs the real pipeline (`meshfusion run` in a child process, so each run's time
+and memory are its own) and is scored by `meshfusion eval` (also a child process). The stage
+combinations of one preset share their stage 1: a *chain* runs `--stages 1` (scored as "1"), then
+`--stages 3` in the same folder (stage 3 on stage 1's mesh: "1+3"), then `--stages 2,3` ("1+2+3").
+A configuration's time is the sum of its stages' wall times from run.json, so the three rows are
+what three separate runs would measure, for the price of one stage 1.
+
+Chains run on `workers` processes at once (default: one per CPU core, each with one torch thread).
+
+The chart compares configurations on the same prompts and seeds (the core set); the full bench also
+runs the fast chain over every plain toy prompt and two marked ones, a coverage table by shape.
+Each point is one configuration: Chamfer-L1 (lower is better), F-score and R-precision against
+mean wall time, with the Pareto front (no other point both faster and more accurate) drawn.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
-QUICK_PROMPTS = ["a red cube", "a green torus", "a blue sphere"]
-FULL_PROMPTS = ["a red cube", "a green torus", "a blue sphere", "a yellow cone", "an orange pyramid", "a white cylinder",
+CORE_PROMPTS = ["a red cube", "a green torus", "a blue sphere", "a yellow cone", "an orange pyramid", "a white cylinder",
                 "a purple torus", "a green pyramid", "a white cube with a red front"]
+QUICK_PROMPTS = CORE_PROMPTS[:3]
+COVERAGE_MARKED = ["a white cube with a red front", "a blue sphere with a yellow front"]
+
+
+@dataclass(frozen=True)
+class Chain:
+    """One preset and knob setting; `combos` are the stage combinations scored from it."""
+
+    name: str
+    preset: str
+    combos: tuple[str, ...] = ("1", "1+3", "1+2+3")
+    overrides: tuple[str, ...] = ()
+
+
+QUICK_CHAINS = [Chain("fast", "fast", ("1+3", "1+2+3"))]
+FULL_CHAINS = [
+    Chain("fast", "fast"),
+    Chain("default", "default"),
+    Chain("fast, 64px", "fast", ("1+3",), ("stage1.resolution=64",)),
+    Chain("fast, adaptive tets", "fast", ("1+2+3",), ("stage2.tet_grid=adaptive",)),
+]
+# the stages a chain's first run lists, and those that turn the previous combination into the next
+_ALL_STAGES = {"1": "1", "1+3": "1,3", "1+2+3": "1,2,3"}
+_NEXT_STAGES = {"1+3": "3", "1+2+3": "2,3"}
 
 
 @dataclass
-class BenchConfig:
-    name: str
-    preset: str
-    stages: str
-    overrides: list[str] = field(default_factory=list)
+class Job:
+    chain: Chain
+    prompt: str
+    seed: int
+    out: Path
+    tags: tuple[str, ...] = field(default_factory=tuple)  # "core", "coverage"
 
 
-QUICK_CONFIGS = [
-    BenchConfig("fast 1+3", "fast", "1,3"),
-    BenchConfig("fast 1+2+3", "fast", "1,2,3"),
-]
-FULL_CONFIGS = QUICK_CONFIGS + [
-    BenchConfig("fast 1", "fast", "1"),
-    BenchConfig("default 1+3", "default", "1,3"),
-    BenchConfig("default 1+2+3", "default", "1,2,3"),
-    BenchConfig("fast 1+3, 64px", "fast", "1,3", ["stage1.resolution=64"]),
-    BenchConfig("fast 1+2+3, adaptive tets", "fast", "1,2,3", ["stage2.tet_grid=adaptive"]),
-]
+def _child_env() -> dict:
+    env = dict(os.environ)
+    env.setdefault("OMP_NUM_THREADS", "1")
+    return env
 
 
-def r_precision(mesh, prompt, evaluator) -> dict:
-    """R@1 as DreamFusion computes it: does the evaluator rank the true prompt first among the prompt set?
+def run_chain(job: Job) -> list[dict]:
+    """Run one chain in its folder; one row per stage combination."""
+    rows = []
+    for i, combo in enumerate(job.chain.combos):
+        stages = _NEXT_STAGES[combo] if i else _ALL_STAGES[combo]
+        cmd = [sys.executable, "-m", "meshfusion", "run", job.prompt, "--preset", job.chain.preset, "--stages", stages,
+               "--out", str(job.out), "--seed", str(job.seed), "--set", "report=false"] + (["--force"] if i == 0 else [])
+        for o in job.chain.overrides:
+            cmd += ["--set", o]
+        t0 = time.time()
+        r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
+        row = {"config": f"{job.chain.name} {combo}", "chain": job.chain.name, "stages": combo, "prompt": job.prompt,
+               "seed": job.seed, "tags": list(job.tags), "returncode": r.returncode, "process_wall_s": round(time.time() - t0, 2)}
+        if r.returncode != 0:
+            row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
+            rows.append(row)
+            break
+        rows.append(row | score_run(job.out))
+    return rows
 
-    Colour renders rank all plain and marked toy prompts; textureless renders rank the six shapes.
-    """
-    from meshfusion.eval.evaluator import prompt_log_scores
-    from meshfusion.eval.metrics import four_view_images
-    from meshfusion.toyworld.world import SHAPES, ToyPrompt, marked_prompts, plain_prompts
 
-    everything = plain_prompts() + marked_prompts()
-    scores = prompt_log_scores(evaluator, four_view_images(mesh), everything)
-    colour_hit = everything[int(scores.argmax())] == prompt.without_view()
-    shapes = [ToyPrompt(s) for s in SHAPES]
-    tex = prompt_log_scores(evaluator, four_view_images(mesh, textureless=True), shapes, use_colour=False)
-    return {"r_at_1_colour": float(colour_hit), "r_at_1_textureless": float(shapes[int(tex.argmax())].shape == prompt.shape)}
-
-
-def run_one(cfg: BenchConfig, prompt: str, seed: int, out_root: Path) -> dict:
-    import trimesh
-
-    from meshfusion.eval.evaluator import load_evaluator
-    from meshfusion.eval.run_eval import evaluate_run
-    from meshfusion.prompt import parse_toy_prompt
-    from meshfusion.run_folder import slugify as slug
-
-    out = out_root / slug(cfg.name) / f"{slug(prompt)}-s{seed}"
-    cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--preset", cfg.preset, "--stages", cfg.stages,
-           "--out", str(out), "--seed", str(seed), "--force"]
-    for o in cfg.overrides:
-        cmd += ["--set", o]
-    t0 = time.time()
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    wall = time.time() - t0
-    row = {"config": cfg.name, "prompt": prompt, "seed": seed, "returncode": r.returncode, "process_wall_s": round(wall, 2)}
+def score_run(run_dir: Path) -> dict:
+    """The bench's columns from `meshfusion eval DIR --json` (run in a child process)."""
+    r = subprocess.run([sys.executable, "-m", "meshfusion", "eval", str(run_dir), "--json"], capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
-        row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
-        return row
-    ev = evaluate_run(out)
+        return {"eval_error": (r.stderr.strip().splitlines() or ["?"])[-1]}
+    ev = json.loads(r.stdout)
     acc = ev.get("accuracy", {})
-    row |= {"pipeline_wall_s": ev["total_wall_time_s"], "chamfer_l1": acc.get("chamfer_l1"), "fscore_1pct": acc.get("fscore_1pct"),
-            "fscore_2pct": acc.get("fscore_2pct"), "shape_right": acc.get("shape_right"), "colour_right": acc.get("colour_right"),
-            "genus": acc.get("genus"), "mark_front_only": acc.get("mark_front_only"), "janus": acc.get("janus"), "faces": ev["quality"]["faces"], "watertight": ev["quality"]["watertight"],
+    keys = ("chamfer_l1", "fscore_1pct", "fscore_2pct", "normal_consistency", "volumetric_iou", "shape_right", "colour_right",
+            "r_at_1_colour", "r_at_1_textureless", "genus", "mark_front_only", "janus", "albedo_error")
+    return {"pipeline_wall_s": ev["total_wall_time_s"], **{k: acc.get(k) for k in keys}, "faces": ev["quality"]["faces"],
+            "faces_needed": ev["capacity"].get("faces_needed"), "watertight": ev["quality"]["watertight"],
             "peak_rss_mb": max((s["peak_rss_mb"] or 0) for s in ev["stages"].values())}
-    mesh = trimesh.load(out / "mesh.glb", force="mesh", process=False)
-    row |= r_precision(mesh, parse_toy_prompt(prompt), load_evaluator())
-    return row
 
 
-def summarise(rows: list[dict]) -> list[dict]:
-    import numpy as np
+def plan_jobs(out_root: Path, quick: bool) -> list[Job]:
+    from meshfusion.run_folder import slugify
 
+    def job(chain, prompt, seed, *tags):
+        return Job(chain, prompt, seed, out_root / slugify(chain.name) / f"{slugify(prompt)}-s{seed}", tags)
+
+    if quick:
+        return [job(c, p, 0, "core") for c in QUICK_CHAINS for p in QUICK_PROMPTS]
+    from meshfusion.toyworld.world import plain_prompts
+
+    fast, others = FULL_CHAINS[0], FULL_CHAINS[1:]
+    jobs = [job(c, p, 0, "core") for c in FULL_CHAINS for p in CORE_PROMPTS]
+    jobs += [job(fast, p, 1, "seeds") for p in CORE_PROMPTS]
+    # coverage: every plain prompt (and two marked ones) through the fast preset's stages 1+3
+    coverage_chain = Chain("fast", "fast", ("1+3",))
+    for p in [p.caption() for p in plain_prompts()] + COVERAGE_MARKED:
+        if p in CORE_PROMPTS:
+            next(j for j in jobs if j.chain == fast and j.prompt == p and j.seed == 0).tags += ("coverage",)
+        else:
+            jobs.append(job(coverage_chain, p, 0, "coverage"))
+    # the long chains first, so that the workers finish together
+    order = {c.name: i for i, c in enumerate([others[0], fast] + others[1:])}
+    return sorted(jobs, key=lambda j: (order[j.chain.name], len(j.chain.combos) == 1))
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    vals = [float(r[key]) for r in rows if r.get(key) is not None]
+    return sum(vals) / len(vals) if vals else float("nan")
+
+
+def summarise(rows: list[dict], tag: str | None = "core") -> list[dict]:
+    """One line per configuration over the rows carrying `tag` (None: all rows), with the Pareto flag."""
     out = []
+    rows = [r for r in rows if tag is None or tag in r["tags"]]
     for name in dict.fromkeys(r["config"] for r in rows):
         rs = [r for r in rows if r["config"] == name]
-        ok = [r for r in rs if r["returncode"] == 0]
-        mean = lambda k: float(np.mean([r[k] for r in ok if r.get(k) is not None])) if ok else float("nan")  # noqa: E731
-        out.append({"config": name, "runs": len(rs), "failed": len(rs) - len(ok), "wall_s": mean("pipeline_wall_s"),
-                    "chamfer_l1": mean("chamfer_l1"), "fscore_1pct": mean("fscore_1pct"), "fscore_2pct": mean("fscore_2pct"),
-                    "r_at_1_colour": mean("r_at_1_colour"), "r_at_1_textureless": mean("r_at_1_textureless"),
-                    "faces": mean("faces"), "peak_rss_mb": mean("peak_rss_mb")})
-    for s in out:  # Pareto: no other config both faster and with lower Chamfer
-        s["pareto"] = not any(o is not s and o["wall_s"] <= s["wall_s"] and o["chamfer_l1"] <= s["chamfer_l1"]
-                              and (o["wall_s"] < s["wall_s"] or o["chamfer_l1"] < s["chamfer_l1"]) for o in out)
+        ok = [r for r in rs if r["returncode"] == 0 and "eval_error" not in r]
+        out.append({"config": name, "runs": len(rs), "failed": len(rs) - len(ok), "wall_s": _mean(ok, "pipeline_wall_s"),
+                    **{k: _mean(ok, k) for k in ("chamfer_l1", "fscore_1pct", "fscore_2pct", "normal_consistency", "volumetric_iou",
+                                                 "r_at_1_colour", "r_at_1_textureless", "faces", "faces_needed", "peak_rss_mb")}})
+    for s in out:
+        s["pareto"] = not any(dominates(o, s) for o in out if o is not s)
+    return out
+
+
+def dominates(a: dict, b: dict) -> bool:
+    """a is at least as fast and as accurate (Chamfer) as b, and strictly better in one."""
+    return a["wall_s"] <= b["wall_s"] and a["chamfer_l1"] <= b["chamfer_l1"] and (a["wall_s"] < b["wall_s"] or a["chamfer_l1"] < b["chamfer_l1"])
+
+
+def coverage_by_shape(rows: list[dict]) -> list[dict]:
+    """The fast chain over every plain toy prompt: per shape and stage combination."""
+    from meshfusion.prompt import parse_toy_prompt
+
+    out = []
+    cov = [r for r in rows if "coverage" in r["tags"] and r["stages"] == "1+3" and r["returncode"] == 0 and "eval_error" not in r]
+    for combo in dict.fromkeys(r["stages"] for r in cov):
+        for shape in dict.fromkeys(parse_toy_prompt(r["prompt"]).shape for r in cov):
+            rs = [r for r in cov if r["stages"] == combo and parse_toy_prompt(r["prompt"]).shape == shape and not parse_toy_prompt(r["prompt"]).mark]
+            if not rs:
+                continue
+            ok = [r for r in rs if (r["chamfer_l1"] or 1) <= 0.03 and r["shape_right"] and r["colour_right"]]
+            out.append({"stages": combo, "shape": shape, "prompts": len(rs), "chamfer_l1": _mean(rs, "chamfer_l1"),
+                        "fscore_1pct": _mean(rs, "fscore_1pct"), "colour_right": _mean(rs, "colour_right"),
+                        "shape_right": _mean(rs, "shape_right"), "success": len(ok) / len(rs)})
     return out
 
 
@@ -123,7 +188,7 @@ def chart(summary: list[dict], path: Path) -> None:
             ax.annotate(s["config"], (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
         front = sorted((s for s in summary if s["pareto"]), key=lambda s: s["wall_s"])
         ax.plot([s["wall_s"] for s in front], [s[key] for s in front], "r--", lw=1, label="Pareto front (Chamfer vs time)")
-        ax.set_xlabel("mean wall time per prompt, s (2 CPU cores)")
+        ax.set_xlabel("mean pipeline wall time per prompt, s")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
@@ -131,30 +196,56 @@ def chart(summary: list[dict], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
-def run_bench(out_dir: Path, quick: bool = False, seeds: tuple[int, ...] | None = None) -> list[dict]:
+def _fmt(x, spec: str) -> str:
+    return "n/a" if x is None or x != x else format(x, spec)
+
+
+def markdown(summary: list[dict], coverage: list[dict], machine: str, seeds: list[dict] | None = None) -> str:
+    md = [machine, "", "Every configuration over the same prompts, seed 0:", "", "| config | runs | failed | wall s | Chamfer-L1 | F@1% | F@2% | normal cons. | IoU | R@1 colour | R@1 textureless | faces | faces needed | peak MB | Pareto |",
+          "|" + "---|" * 15]
+    for s in summary:
+        md.append(f"| {s['config']} | {s['runs']} | {s['failed']} | {_fmt(s['wall_s'], '.1f')} | {_fmt(s['chamfer_l1'], '.4f')} | {_fmt(s['fscore_1pct'], '.3f')} | "
+                  f"{_fmt(s['fscore_2pct'], '.3f')} | {_fmt(s['normal_consistency'], '.3f')} | {_fmt(s['volumetric_iou'], '.3f')} | {_fmt(s['r_at_1_colour'], '.2f')} | "
+                  f"{_fmt(s['r_at_1_textureless'], '.2f')} | {_fmt(s['faces'], '.0f')} | {_fmt(s['faces_needed'], '.0f')} | {_fmt(s['peak_rss_mb'], '.0f')} | {'yes' if s['pareto'] else ''} |")
+    if seeds:
+        md += ["", "The fast preset over the same prompts with seeds 0 and 1 (the seed's effect):", "",
+               "| config | runs | Chamfer-L1 | F@1% | R@1 colour |", "|---|---|---|---|---|"]
+        md += [f"| {s['config']} | {s['runs']} | {_fmt(s['chamfer_l1'], '.4f')} | {_fmt(s['fscore_1pct'], '.3f')} | {_fmt(s['r_at_1_colour'], '.2f')} |" for s in seeds]
+    if coverage:
+        md += ["", "The fast preset, stages 1+3, over every plain toy prompt (7 colours per shape), seed 0; success: Chamfer ≤ 0.03 with the right shape and colour:", "",
+               "| stages | shape | prompts | Chamfer-L1 | F@1% | shape right | colour right | success |", "|" + "---|" * 8]
+        for c in coverage:
+            md.append(f"| {c['stages']} | {c['shape']} | {c['prompts']} | {c['chamfer_l1']:.4f} | {c['fscore_1pct']:.3f} | {c['shape_right']:.2f} | {c['colour_right']:.2f} | {c['success']:.2f} |")
+    return "\n".join(md) + "\n"
+
+
+def run_bench(out_dir: Path, quick: bool = False, workers: int | None = None) -> list[dict]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    configs = QUICK_CONFIGS if quick else FULL_CONFIGS
-    prompts = QUICK_PROMPTS if quick else FULL_PROMPTS
-    seeds = seeds or ((0,) if quick else (0, 1))
-    rows = []
-    for cfg in configs:
-        for prompt in prompts:
-            for seed in seeds:
-                row = run_one(cfg, prompt, seed, out_dir / "runs")
+    jobs = plan_jobs(out_dir / "runs", quick)
+    workers = workers or os.cpu_count() or 1
+    t0 = time.time()
+    rows: list[dict] = []
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for chain_rows in pool.map(run_chain, jobs):
+            for row in chain_rows:
                 rows.append(row)
                 print(json.dumps(row), flush=True)
+    elapsed = time.time() - t0
     summary = summarise(rows)
-    (out_dir / "bench.json").write_text(json.dumps({"rows": rows, "summary": summary}, indent=2) + "\n")
+    coverage = coverage_by_shape(rows)
+    seed_rows = [r for r in rows if r["chain"] == "fast" and {"core", "seeds"} & set(r["tags"])]
+    seeds = summarise(seed_rows, tag=None) if any("seeds" in r["tags"] for r in rows) else None
+    machine = (f"{len(jobs)} chains, {len(rows)} scored runs in {elapsed / 60:.1f} min on {os.cpu_count()} CPU cores, "
+               f"{workers} workers with 1 torch thread each")
+    (out_dir / "bench.json").write_text(json.dumps({"machine": machine, "elapsed_s": elapsed, "rows": rows, "summary": summary,
+                                                    "seeds": seeds, "coverage": coverage}, indent=2) + "\n")
     with open(out_dir / "bench.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(summary[0]))
+        w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
         w.writeheader()
-        w.writerows(summary)
-    md = ["| config | runs | failed | wall s | Chamfer-L1 | F@1% | F@2% | R@1 colour | R@1 textureless | faces | peak MB | Pareto |", "|" + "---|" * 12]
-    for s in summary:
-        md.append(f"| {s['config']} | {s['runs']} | {s['failed']} | {s['wall_s']:.1f} | {s['chamfer_l1']:.4f} | {s['fscore_1pct']:.3f} | {s['fscore_2pct']:.3f} | "
-                  f"{s['r_at_1_colour']:.2f} | {s['r_at_1_textureless']:.2f} | {s['faces']:.0f} | {s['peak_rss_mb']:.0f} | {'yes' if s['pareto'] else ''} |")
-    (out_dir / "bench.md").write_text("\n".join(md) + "\n")
+        w.writerows(rows)
+    md = markdown(summary, coverage, machine, seeds)
+    (out_dir / "bench.md").write_text(md)
     chart(summary, out_dir / "bench.png")
-    print("\n".join(md))
+    print(md)
     return summary

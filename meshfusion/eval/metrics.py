@@ -3,6 +3,11 @@
 Chamfer-L1 is symmetric: the mean of the two mean point-to-surface distances (world units), on
 seeded area-weighted samples. The same definition gives cube–cylinder 0.049, cube–sphere 0.050,
 cone–pyramid 0.034 between true primitives, so a shape is also checked by the evaluator.
+
+Alignment: the plain cube and pyramid look the same after a quarter turn, and nothing in a plain
+prompt fixes their yaw, so the mesh is first turned about the up axis (y) by the angle in
+[0°, 90°) that fits the ground truth best. Sphere, cylinder, cone and torus are round about y (yaw
+changes nothing), and a marked object's front fixes its yaw: no search for those.
 """
 
 from __future__ import annotations
@@ -21,6 +26,69 @@ def fscore(a, b, threshold: float, n: int = 50000, seed: int = 0) -> float:
     precision = float((SurfaceQuery(vb, fb).distances(sample_surface(va, fa, n, seed)) < threshold).mean())
     recall = float((SurfaceQuery(va, fa).distances(sample_surface(vb, fb, n, seed + 1)) < threshold).mean())
     return 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+
+
+def normal_consistency(a, b, n: int = 20000, seed: int = 0) -> float:
+    """Mean |cos| between each sample's face normal and the normal of the closest point on the
+    other surface, both ways averaged (Mescheder et al. 2019). 1.0: the same surface orientation."""
+    from meshfusion.mesh.distance import SurfaceQuery, _as_vf, sample_surface_faces
+
+    va, fa = _as_vf(a)
+    vb, fb = _as_vf(b)
+    na, nb = _face_normals(va, fa), _face_normals(vb, fb)
+    out = []
+    for (vs, fs, ns), (vt, ft, nt), sd in (((va, fa, na), (vb, fb, nb), seed), ((vb, fb, nb), (va, fa, na), seed + 1)):
+        pts, fid = sample_surface_faces(vs, fs, n, sd)
+        _, face, _ = SurfaceQuery(vt, ft).closest(pts)
+        out.append(float(np.abs((ns[fid] * nt[face]).sum(axis=1)).mean()))
+    return 0.5 * (out[0] + out[1])
+
+
+def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+
+
+def volumetric_iou(a, b) -> float | None:
+    """Exact volumetric IoU of two closed meshes: manifold3d's intersection and union volumes.
+    None when either mesh is not a valid manifold (no inside to measure)."""
+    import manifold3d as m3
+
+    def solid(m):
+        man = m3.Manifold(m3.Mesh64(vert_properties=np.array(m.vertices, dtype=np.float64, order="C"),
+                                    tri_verts=np.array(m.faces, dtype=np.uint64, order="C")))
+        return man if str(man.status()).endswith("NoError") and man.volume() > 0 else None
+
+    sa, sb = solid(a), solid(b)
+    if sa is None or sb is None:
+        return None
+    union = (sa + sb).volume()
+    return float((sa ^ sb).volume() / union) if union > 0 else None
+
+
+YAW_PERIOD = {"cube": 90.0, "pyramid": 90.0}  # degrees: shapes whose yaw a plain prompt leaves open
+
+
+def turned_about_y(mesh, degrees: float):
+    """A copy of `mesh` turned by `degrees` about the up axis (y)."""
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    rot = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    out = mesh.copy()
+    out.vertices = np.asarray(mesh.vertices) @ rot.T
+    return out
+
+
+def align_yaw(mesh, gt, prompt: ToyPrompt, steps: int = 18, n: int = 4000) -> tuple[object, float]:
+    """(mesh turned to fit gt best, the angle in degrees); the mesh itself and 0 where yaw is fixed."""
+    from meshfusion.mesh.distance import chamfer_l1
+
+    period = YAW_PERIOD.get(prompt.shape)
+    if period is None or prompt.mark:
+        return mesh, 0.0
+    angles = [period * i / steps for i in range(steps)]
+    scores = [chamfer_l1(turned_about_y(mesh, a), gt, n=n) for a in angles]
+    best = angles[int(np.argmin(scores))]
+    return (turned_about_y(mesh, best) if best else mesh), best
 
 
 def genus(mesh) -> int | None:
@@ -73,9 +141,12 @@ def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000) 
     out = {"prompt": prompt.caption(), "faces": int(len(mesh.faces))}
     if len(mesh.faces) == 0:
         return out | {"chamfer_l1": float("inf"), "success": False}
+    mesh, out["yaw_aligned_deg"] = align_yaw(mesh, gt, prompt)
     out["chamfer_l1"] = chamfer_l1(mesh, gt, n=n)
     out["fscore_1pct"] = fscore(mesh, gt, 0.01 * diag, n=n // 2)
     out["fscore_2pct"] = fscore(mesh, gt, 0.02 * diag, n=n // 2)
+    out["normal_consistency"] = normal_consistency(mesh, gt, n=n // 5)
+    out["volumetric_iou"] = volumetric_iou(mesh, gt)
     out["genus"] = genus(mesh)
     pts, normals, cols = surface_colours(mesh, 20000)
     if prompt.colour:
@@ -86,6 +157,7 @@ def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000) 
         out["judged"] = judge_mesh(mesh, evaluator)
         out["shape_right"] = out["judged"]["shape"] == prompt.shape
         out["colour_right"] = prompt.colour is None or out["judged"]["colour"] == prompt.colour
+        out |= r_precision(mesh, prompt, evaluator)
     if prompt.mark:
         out |= mark_placement(mesh, prompt)
     return out
@@ -106,3 +178,19 @@ def judge_mesh(mesh, evaluator) -> dict:
     from meshfusion.eval.evaluator import judge
 
     return judge(evaluator, four_view_images(mesh))
+
+
+def r_precision(mesh, prompt: ToyPrompt, evaluator) -> dict:
+    """R@1 as DreamFusion's Table 1 computes it: does the evaluator rank the true prompt first?
+
+    Colour renders rank all plain and marked toy prompts; textureless renders rank the six shapes.
+    """
+    from meshfusion.eval.evaluator import prompt_log_scores
+    from meshfusion.toyworld.world import SHAPES, marked_prompts, plain_prompts
+
+    everything = plain_prompts() + marked_prompts()
+    scores = prompt_log_scores(evaluator, four_view_images(mesh), everything)
+    colour_hit = everything[int(scores.argmax())] == prompt.without_view()
+    shapes = [ToyPrompt(s) for s in SHAPES]
+    tex = prompt_log_scores(evaluator, four_view_images(mesh, textureless=True), shapes, use_colour=False)
+    return {"r_at_1_colour": float(colour_hit), "r_at_1_textureless": float(shapes[int(tex.argmax())].shape == prompt.shape)}

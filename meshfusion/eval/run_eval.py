@@ -19,6 +19,34 @@ def _stage_stats(run_dir: Path, name: str) -> dict:
     return json.loads(p.read_text()) if p.exists() else {}
 
 
+def _last_stage(record: dict) -> str | None:
+    done = [(st.get("finished") or "", name) for name, st in record["stages"].items() if st["status"] == "done"]
+    return max(done)[1] if done else None
+
+
+def _capacity(record: dict, stages: dict, mesh) -> dict:
+    """What the run modelled against what the scene needs: field parameters and tets in use, and
+    the final faces against the fewest faces within stage 3's error bound (stage 3's own output
+    is that by construction; any other final mesh is simplified here to find out)."""
+    max_error = float(record["config"].get("stage3", {}).get("max_error", 0.005))
+    out: dict = {"final_stage": _last_stage(record), "final_faces": int(len(mesh.faces)), "error_bound": max_error}
+    for name, st in stages.items():
+        for key in ("field_parameters", "field_parameters_in_use", "tets", "tets_in_use", "faces"):
+            if key in st["capacity"]:
+                out[f"{name}_{key}"] = st["capacity"][key]
+    if out["final_stage"] == "stage3":
+        out["faces_needed"] = out["final_faces"]
+    else:
+        from meshfusion.mesh.io import MeshInputError
+        from meshfusion.mesh.pipeline import clean_mesh
+
+        try:
+            out["faces_needed"] = int(len(clean_mesh(mesh, max_error=max_error).mesh.faces))
+        except MeshInputError:
+            out["faces_needed"] = None
+    return out
+
+
 def evaluate_run(run_dir: Path, with_evaluator: bool = True) -> dict:
     import trimesh
 
@@ -42,6 +70,7 @@ def evaluate_run(run_dir: Path, with_evaluator: bool = True) -> dict:
 
     q = quality_report(mesh, check_self_intersections=len(mesh.faces) < 200000)
     out["quality"] = q
+    out["capacity"] = _capacity(record, out["stages"], mesh)
     try:
         from meshfusion.prompt import parse_toy_prompt
 
@@ -70,14 +99,22 @@ def format_eval(result: dict) -> str:
     acc = result.get("accuracy")
     if acc:
         lines.append(f"chamfer-L1 {acc['chamfer_l1']:.4f}  F@1% {acc.get('fscore_1pct', 0):.3f}  F@2% {acc.get('fscore_2pct', 0):.3f}  genus {acc.get('genus')}")
+        iou = acc.get("volumetric_iou")
+        lines.append(f"normal consistency {acc.get('normal_consistency', float('nan')):.3f}  volumetric IoU {'n/a' if iou is None else f'{iou:.3f}'}"
+                     f"  yaw aligned by {acc.get('yaw_aligned_deg', 0):.0f} deg")
         if "judged" in acc:
-            lines.append(f"evaluator: {acc['judged']}  shape right {acc['shape_right']}  colour right {acc['colour_right']}")
+            lines.append(f"evaluator: {acc['judged']}  shape right {acc['shape_right']}  colour right {acc['colour_right']}"
+                         f"  R@1 colour {acc['r_at_1_colour']:.0f} textureless {acc['r_at_1_textureless']:.0f}")
         if "albedo_error" in acc:
             lines.append(f"mean albedo error {acc['albedo_error']:.3f}")
         if "janus" in acc:
             lines.append(f"mark on front only {acc['mark_front_only']}  janus {acc['janus']}  shares {acc['mark_share']}")
     q = result["quality"]
     lines.append(f"mesh: {q.get('faces')} faces, watertight {q.get('watertight')}, manifold3d {q.get('manifold3d_status', q.get('manifold3d'))}, genus {q.get('genus')}")
+    cap = result.get("capacity", {})
+    if cap:
+        lines.append(f"capacity: final {cap['final_faces']} faces, {cap.get('faces_needed')} needed within {cap['error_bound']:.3%} of the diagonal; "
+                     + ", ".join(f"{k} {v}" for k, v in cap.items() if k.startswith("stage")))
     for name, st in result["stages"].items():
         extra = st.get("accuracy", {})
         lines.append(f"{name}: {st['wall_time_s']:.1f} s, peak {st['peak_rss_mb']} MB" + (f", chamfer {extra['chamfer_l1']:.4f}" if extra else ""))

@@ -217,10 +217,19 @@ def sample_surface(
     vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0
 ) -> np.ndarray:
     """n area-weighted uniform samples on the surface, seeded: [n, 3]."""
+    return sample_surface_faces(vertices, faces, n, seed)[0]
+
+
+def sample_surface_faces(
+    vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """As sample_surface, with the face each sample lies on: (points [n, 3], face ids [n]).
+    A surface of zero area gives its vertices (and, for each, a face that uses it)."""
     areas = face_areas(vertices, faces)
     total = areas.sum()
     if n <= 0 or total <= 0:
-        return np.asarray(vertices, dtype=np.float64)[np.unique(faces)]
+        used, first = np.unique(faces, return_index=True)
+        return np.asarray(vertices, dtype=np.float64)[used], first // 3
     rng = np.random.default_rng(seed)
     cdf = np.cumsum(areas)
     fid = np.minimum(np.searchsorted(cdf, rng.random(n) * total), len(faces) - 1)
@@ -228,7 +237,7 @@ def sample_surface(
     s = np.sqrt(r1)
     w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)  # [n, 3] uniform barycentrics
     t = vertices[faces[fid]]  # [n, 3, 3]
-    return np.einsum("nk,nkd->nd", w, t)
+    return np.einsum("nk,nkd->nd", w, t), fid
 
 
 def _as_vf(mesh) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,115 @@
+"""Evaluation metrics, the bench's Pareto front and the stability suite's bookkeeping, on hand-made cases."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from meshfusion.eval import metrics
+from meshfusion.toyworld.shapes import ground_truth_mesh
+from meshfusion.toyworld.world import ToyPrompt
+
+
+def _quad(tilt_deg: float) -> trimesh.Trimesh:
+    """A 2x2 square through the origin, turned by tilt_deg about the x axis."""
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], dtype=float)
+    c, s = np.cos(np.radians(tilt_deg)), np.sin(np.radians(tilt_deg))
+    v = v @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T
+    return trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
+
+
+def test_normal_consistency_is_the_cosine_between_planes():
+    assert metrics.normal_consistency(_quad(0), _quad(0), n=2000) == pytest.approx(1.0, abs=1e-6)
+    assert metrics.normal_consistency(_quad(0), _quad(60), n=2000) == pytest.approx(0.5, abs=1e-6)
+    flipped = _quad(0)
+    flipped.faces = flipped.faces[:, ::-1]
+    assert metrics.normal_consistency(_quad(0), flipped, n=2000) == pytest.approx(1.0, abs=1e-6)  # orientation-free
+
+
+def test_volumetric_iou_of_two_offset_unit_boxes_is_a_third():
+    a = trimesh.creation.box((1, 1, 1))
+    b = trimesh.creation.box((1, 1, 1))
+    b.apply_translation((0.5, 0, 0))
+    assert metrics.volumetric_iou(a, b) == pytest.approx(1 / 3, abs=1e-9)
+    assert metrics.volumetric_iou(a, a) == pytest.approx(1.0, abs=1e-9)
+    assert metrics.volumetric_iou(a, _quad(0)) is None  # an open surface has no inside
+
+
+def test_yaw_alignment_only_where_the_prompt_leaves_yaw_open():
+    gt = ground_truth_mesh(ToyPrompt("cube", "red"))
+    turned = metrics.turned_about_y(gt, 30.0)
+    aligned, angle = metrics.align_yaw(turned, gt, ToyPrompt("cube", "red"))
+    assert angle == pytest.approx(60.0)  # 30 + 60 = a quarter turn, which the cube does not see
+    from meshfusion.mesh.distance import chamfer_l1
+
+    assert chamfer_l1(aligned, gt, n=5000) < 1e-3 < chamfer_l1(turned, gt, n=5000)
+    # a marked cube's front fixes its yaw; a sphere has no yaw to find
+    assert metrics.align_yaw(turned, gt, ToyPrompt("cube", "white", "red"))[1] == 0.0
+    assert metrics.align_yaw(turned, gt, ToyPrompt("sphere", "red"))[1] == 0.0
+
+
+@pytest.mark.parametrize("shape,genus", [("torus", 1), ("pyramid", 0)])
+def test_the_ground_truth_scores_perfectly_against_itself(shape, genus):
+    prompt = ToyPrompt(shape, "green")
+    gt = ground_truth_mesh(prompt)
+    out = metrics.evaluate_toy_mesh(gt, prompt, evaluator=None, n=20000)
+    assert out["chamfer_l1"] < 1e-3
+    assert out["fscore_1pct"] > 0.99 and out["normal_consistency"] > 0.99
+    assert out["volumetric_iou"] == pytest.approx(1.0, abs=1e-6)
+    assert out["genus"] == genus
+
+
+def test_a_sphere_is_not_a_cube_by_every_metric():
+    prompt = ToyPrompt("cube", "red")
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.6)
+    out = metrics.evaluate_toy_mesh(sphere, prompt, evaluator=None, n=20000)
+    assert out["chamfer_l1"] > 0.03 and out["volumetric_iou"] < 0.9 and out["normal_consistency"] < 0.95
+
+
+def test_pareto_front_keeps_only_undominated_configurations():
+    from meshfusion.eval.bench import summarise
+
+    def row(config, wall, chamfer):
+        return {"config": config, "tags": ["core"], "returncode": 0, "pipeline_wall_s": wall, "chamfer_l1": chamfer}
+
+    rows = [row("fast", 10, 0.05), row("slow but better", 40, 0.02), row("slow and worse", 50, 0.06), row("fast", 12, 0.05)]
+    front = {s["config"]: s["pareto"] for s in summarise(rows)}
+    assert front == {"fast": True, "slow but better": True, "slow and worse": False}
+    assert next(s for s in summarise(rows) if s["config"] == "fast")["wall_s"] == pytest.approx(11.0)
+
+
+def test_stability_classification_and_regressions():
+    from meshfusion.eval.stability import classify, regressions
+
+    ok = {"returncode": 0, "chamfer_l1": 0.02, "shape_right": True, "colour_right": True, "genus": 1}
+    assert classify(ok, "a green torus")["success"]
+    assert not classify(ok | {"genus": 0}, "a green torus")["success"]
+    assert classify(ok | {"chamfer_l1": 0.2}, "a red cube")["fill"]
+    assert classify({"returncode": 1, "error": "stage1: the field is empty"}, "a red cube")["collapse"]
+
+    baseline = {"groups": {"seeds: a red cube": {"runs": 5, "success": 0.4, "collapse": 0.0, "chamfer_mean": 0.05},
+                           "NaN injected at step 40": {"runs": 1, "recovered": 1.0}}}
+    same = {"seeds: a red cube": {"runs": 5, "success": 0.4, "collapse": 0.0, "chamfer_mean": 0.055},
+            "NaN injected at step 40": {"runs": 1, "recovered": 1.0}}
+    assert regressions(same, baseline) == []
+    worse = {"seeds: a red cube": {"runs": 5, "success": 0.2, "collapse": 0.2, "chamfer_mean": 0.07},
+             "NaN injected at step 40": {"runs": 1, "recovered": 0.0}}
+    lines = regressions(worse, baseline)
+    assert len(lines) == 4 and any("success" in x for x in lines) and any("recovered" in x for x in lines)
+
+
+def test_the_recorded_stability_baseline_is_complete():
+    from meshfusion.eval.stability import BASELINE, groups
+
+    baseline = json.loads(BASELINE.read_text())
+    names = {g.name for g in groups(baseline["seeds"])}
+    assert names <= set(baseline["groups"]), names - set(baseline["groups"])
+
+
+def test_eval_refuses_a_folder_that_is_not_a_run(tmp_path):
+    from conftest import run_cli
+
+    r = run_cli("eval", str(tmp_path), cwd=tmp_path)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "not a meshfusion run folder" in r.stderr
