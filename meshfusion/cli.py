@@ -209,7 +209,10 @@ def _execute(out: Path, record: dict, plan: dict, modules: dict, config) -> int:
         if config.report:
             from meshfusion.eval.report import write_run_report
 
-            print(f"report: {write_run_report(out)} (scores in {out / 'eval.json'})")
+            try:
+                print(f"report: {write_run_report(out)} (scores in {out / 'eval.json'})")
+            except Exception as e:  # noqa: BLE001  (the mesh is done; a report failure must not fail the run)
+                print(f"warning: no report written: {type(e).__name__}: {e}".splitlines()[0], file=sys.stderr)
     return EXIT_OK
 
 
@@ -374,10 +377,10 @@ def cmd_prior_sample(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from meshfusion.eval.run_eval import evaluate_run, format_eval
+    from meshfusion.eval.run_eval import evaluate_run, finite_or_null, format_eval
 
     result = evaluate_run(Path(args.dir))
-    print(json.dumps(result, indent=2, default=str) if args.json else format_eval(result))
+    print(json.dumps(finite_or_null(result), indent=2, default=str, allow_nan=False) if args.json else format_eval(result))
     return EXIT_OK
 
 

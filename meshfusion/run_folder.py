@@ -48,7 +48,7 @@ SCHEMA_VERSION = 1
 RUN_KIND = "meshfusion-run"
 STAGE_NAMES = {1: "stage1", 2: "stage2", 3: "stage3"}
 STATUSES = ("pending", "running", "done")
-OWN_FILES = ("run.json", "log.txt", "mesh.glb", "mesh.obj", "mesh.ply", "preview.png")
+OWN_FILES = ("run.json", "log.txt", "mesh.glb", "mesh.obj", "mesh.ply", "preview.png", "report.html", "eval.json")
 """Top-level names a run owns (``--force`` removes these and the stage folders, nothing else)."""
 
 

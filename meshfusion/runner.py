@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import random
 import resource
 import shutil
@@ -488,8 +489,12 @@ def run_stage(session: _Session, number: int, module: StageModule, input_stage: 
     def bookkeep(step: int) -> None:
         rec.update(step=step, wall_time_s=round(prior_wall + time.monotonic() - t0, 3),
                    peak_rss_mb=round(_peak_rss_mb(), 1), last_metrics=metrics)
-        ckpt.atomic_write_text(stage_dir / METRICS_FILE, json.dumps(history))
         session.save_record()
+
+    def save(step: int) -> None:
+        # the history first: a kill between the two then leaves extra entries, which a resume drops
+        ckpt.atomic_write_text(stage_dir / METRICS_FILE, json.dumps(history, allow_nan=False))
+        _save(session, ctx, stage, step, metrics)
 
     try:
         step = start
@@ -499,13 +504,13 @@ def run_stage(session: _Session, number: int, module: StageModule, input_stage: 
             out = stage.step(step)
             metrics = {k: float(v) for k, v in (out or {}).items()}
             step += 1
-            history.append({"step": step} | metrics)
+            history.append({"step": step} | {k: (v if math.isfinite(v) else None) for k, v in metrics.items()})
             progress.update(step, metrics)
             if step % every == 0 and step < total:
-                _save(session, ctx, stage, step, metrics)
+                save(step)
                 bookkeep(step)
         if session.flag.signum is not None and step < total:
-            _save(session, ctx, stage, step, metrics)
+            save(step)
             bookkeep(step)
             session.logger.info(f"{name}: interrupted by signal {session.flag.signum} at step {step}/{total}")
             raise StageInterrupted(run_dir, name, step, total)
@@ -514,7 +519,7 @@ def run_stage(session: _Session, number: int, module: StageModule, input_stage: 
 
     final = ckpt.checkpoint_path(stage_dir, total)
     if start < total or not final.exists():
-        _save(session, ctx, stage, total, metrics)
+        save(total)
     bookkeep(total)
     mesh_path = Path(stage.finish(stage_dir))
     if not mesh_path.is_file():

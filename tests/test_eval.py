@@ -113,3 +113,34 @@ def test_eval_refuses_a_folder_that_is_not_a_run(tmp_path):
     r = run_cli("eval", str(tmp_path), cwd=tmp_path)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "not a meshfusion run folder" in r.stderr
+
+
+def test_failed_runs_count_against_their_configuration():
+    from meshfusion.eval.bench import coverage_by_shape, summarise
+
+    good = {"config": "fast 1+3", "stages": "1+3", "tags": ["core", "coverage"], "returncode": 0, "pipeline_wall_s": 10.0,
+            "chamfer_l1": 0.02, "shape_right": True, "colour_right": True, "prompt": "a red cube"}
+    failed = {"config": "fast 1+3", "stages": "1+3", "tags": ["core", "coverage"], "returncode": 1, "prompt": "a blue cube",
+              "error": "1 failed: boom"}
+    all_failed = {"config": "broken", "stages": "1+3", "tags": ["core"], "returncode": 1, "prompt": "a red cube"}
+    summary = {s["config"]: s for s in summarise([good, failed, all_failed])}
+    assert summary["fast 1+3"]["runs"] == 2 and summary["fast 1+3"]["failed"] == 1
+    assert summary["broken"]["failed"] == 1 and not summary["broken"]["pareto"]  # no numbers: not on the front
+    cube = next(c for c in coverage_by_shape([good, failed]) if c["shape"] == "cube")
+    assert cube["prompts"] == 2 and cube["failed"] == 1 and cube["success"] == 0.5
+
+
+def test_chains_accept_only_increasing_stage_combinations():
+    from meshfusion.eval.bench import Chain
+
+    Chain("ok", "fast", ("1", "1+2+3"))
+    for bad in (("1+2+3", "1+3"), ("1+3", "1"), (), ("2",)):
+        with pytest.raises(ValueError):
+            Chain("bad", "fast", bad)
+
+
+def test_scores_are_strict_json():
+    from meshfusion.eval.run_eval import finite_or_null
+
+    x = finite_or_null({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": -float("inf"), "e": 2}})
+    assert json.loads(json.dumps(x, allow_nan=False)) == {"a": None, "b": [1.0, None], "c": {"d": None, "e": 2}}

@@ -63,3 +63,19 @@ def test_report_renders_in_headless_chromium(reported_run, tmp_path):
     grey = preview[2, 2]
     assert np.abs(grey - 250).max() > 30  # distinct from the page's own background
     assert (np.abs(img - grey).max(axis=2) < 4).sum() > 0.5 * 0.5 * preview.shape[0] * preview.shape[1]
+
+
+def test_metrics_history_survives_a_failure_and_resume(in_process, tmp_path, monkeypatch):
+    """A stage that dies after its step-5 checkpoint and is resumed has each step's metrics once, in order."""
+    from meshfusion.runner import load_metrics_history
+
+    monkeypatch.setenv("MESHFUSION_TEST_FAIL_AT", "stage1:8")
+    code, _, _ = in_process("run", "a red cube", "--stages", "1", "--out", "run", "--set", "stage1.steps=12",
+                            "--set", "stage1.checkpoint_every=5", "--set", "report=false")
+    assert code == 1
+    assert [h["step"] for h in load_metrics_history(tmp_path / "run" / "stage1")] == [1, 2, 3, 4, 5]
+    monkeypatch.delenv("MESHFUSION_TEST_FAIL_AT")
+    code, _, err = in_process("resume", "run")
+    assert code == 0, err
+    assert [h["step"] for h in load_metrics_history(tmp_path / "run" / "stage1")] == list(range(1, 13))
+    assert not (tmp_path / "run" / "report.html").exists()  # the resumed run keeps its report=false

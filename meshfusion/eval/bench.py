@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -27,10 +28,17 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from meshfusion.eval.run_eval import finite_or_null
+
 CORE_PROMPTS = ["a red cube", "a green torus", "a blue sphere", "a yellow cone", "an orange pyramid", "a white cylinder",
                 "a purple torus", "a green pyramid", "a white cube with a red front"]
 QUICK_PROMPTS = CORE_PROMPTS[:3]
 COVERAGE_MARKED = ["a white cube with a red front", "a blue sphere with a yellow front"]
+
+
+# the stages a chain's first run lists, and those that turn the previous combination into the next
+_ALL_STAGES = {"1": "1", "1+3": "1,3", "1+2+3": "1,2,3"}
+_NEXT_STAGES = {"1+3": "3", "1+2+3": "2,3"}
 
 
 @dataclass(frozen=True)
@@ -42,6 +50,12 @@ class Chain:
     combos: tuple[str, ...] = ("1", "1+3", "1+2+3")
     overrides: tuple[str, ...] = ()
 
+    def __post_init__(self):
+        order = list(_ALL_STAGES)
+        if not self.combos or any(c not in order for c in self.combos) or [order.index(c) for c in self.combos] != sorted(
+                {order.index(c) for c in self.combos}):
+            raise ValueError(f"chain {self.name!r}: combos must be a strictly increasing subsequence of {order}, got {self.combos}")
+
 
 QUICK_CHAINS = [Chain("fast", "fast", ("1+3", "1+2+3"))]
 FULL_CHAINS = [
@@ -50,9 +64,6 @@ FULL_CHAINS = [
     Chain("fast, 64px", "fast", ("1+3",), ("stage1.resolution=64",)),
     Chain("fast, adaptive tets", "fast", ("1+2+3",), ("stage2.tet_grid=adaptive",)),
 ]
-# the stages a chain's first run lists, and those that turn the previous combination into the next
-_ALL_STAGES = {"1": "1", "1+3": "1,3", "1+2+3": "1,2,3"}
-_NEXT_STAGES = {"1+3": "3", "1+2+3": "2,3"}
 
 
 @dataclass
@@ -86,9 +97,21 @@ def run_chain(job: Job) -> list[dict]:
         if r.returncode != 0:
             row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
             rows.append(row)
+            # the later combinations build on this one: each is a failed run too
+            rows += [row | {"config": f"{job.chain.name} {c}", "stages": c, "error": f"{combo} failed: {row['error']}"}
+                     for c in job.chain.combos[i + 1:]]
             break
         rows.append(row | score_run(job.out))
     return rows
+
+
+def run_chain_safely(job: Job) -> list[dict]:
+    """run_chain, with an unexpected error (say, unreadable eval output) as failed rows, not a lost bench."""
+    try:
+        return run_chain(job)
+    except Exception as e:  # noqa: BLE001
+        return [{"config": f"{job.chain.name} {c}", "chain": job.chain.name, "stages": c, "prompt": job.prompt, "seed": job.seed,
+                 "tags": list(job.tags), "returncode": -1, "error": f"{type(e).__name__}: {e}".splitlines()[0]} for c in job.chain.combos]
 
 
 def score_run(run_dir: Path) -> dict:
@@ -100,7 +123,8 @@ def score_run(run_dir: Path) -> dict:
     acc = ev.get("accuracy", {})
     keys = ("chamfer_l1", "fscore_1pct", "fscore_2pct", "normal_consistency", "volumetric_iou", "shape_right", "colour_right",
             "r_at_1_colour", "r_at_1_textureless", "genus", "mark_front_only", "janus", "albedo_error")
-    return {"pipeline_wall_s": ev["total_wall_time_s"], **{k: acc.get(k) for k in keys}, "faces": ev["quality"]["faces"],
+    stage_genus = {f"{name}_genus": st.get("accuracy", {}).get("genus") for name, st in ev["stages"].items() if "accuracy" in st}
+    return {"pipeline_wall_s": ev["total_wall_time_s"], **{k: acc.get(k) for k in keys}, **stage_genus, "faces": ev["quality"]["faces"],
             "faces_needed": ev["capacity"].get("faces_needed"), "watertight": ev["quality"]["watertight"],
             "peak_rss_mb": max((s["peak_rss_mb"] or 0) for s in ev["stages"].values())}
 
@@ -146,8 +170,12 @@ def summarise(rows: list[dict], tag: str | None = "core") -> list[dict]:
                     **{k: _mean(ok, k) for k in ("chamfer_l1", "fscore_1pct", "fscore_2pct", "normal_consistency", "volumetric_iou",
                                                  "r_at_1_colour", "r_at_1_textureless", "faces", "faces_needed", "peak_rss_mb")}})
     for s in out:
-        s["pareto"] = not any(dominates(o, s) for o in out if o is not s)
+        s["pareto"] = _finite(s) and not any(dominates(o, s) for o in out if o is not s and _finite(o))
     return out
+
+
+def _finite(s: dict) -> bool:
+    return math.isfinite(s["wall_s"]) and math.isfinite(s["chamfer_l1"])
 
 
 def dominates(a: dict, b: dict) -> bool:
@@ -160,16 +188,18 @@ def coverage_by_shape(rows: list[dict]) -> list[dict]:
     from meshfusion.prompt import parse_toy_prompt
 
     out = []
-    cov = [r for r in rows if "coverage" in r["tags"] and r["stages"] == "1+3" and r["returncode"] == 0 and "eval_error" not in r]
-    for combo in dict.fromkeys(r["stages"] for r in cov):
-        for shape in dict.fromkeys(parse_toy_prompt(r["prompt"]).shape for r in cov):
-            rs = [r for r in cov if r["stages"] == combo and parse_toy_prompt(r["prompt"]).shape == shape and not parse_toy_prompt(r["prompt"]).mark]
-            if not rs:
-                continue
-            ok = [r for r in rs if (r["chamfer_l1"] or 1) <= 0.03 and r["shape_right"] and r["colour_right"]]
-            out.append({"stages": combo, "shape": shape, "prompts": len(rs), "chamfer_l1": _mean(rs, "chamfer_l1"),
-                        "fscore_1pct": _mean(rs, "fscore_1pct"), "colour_right": _mean(rs, "colour_right"),
-                        "shape_right": _mean(rs, "shape_right"), "success": len(ok) / len(rs)})
+    cov = [r for r in rows if "coverage" in r["tags"] and r["stages"] == "1+3"]
+    groups: dict[str, list[dict]] = {}
+    for r in cov:
+        p = parse_toy_prompt(r["prompt"])
+        groups.setdefault("marked" if p.mark else p.shape, []).append(r)
+    for shape, rs in groups.items():
+        ok = [r for r in rs if r["returncode"] == 0 and "eval_error" not in r]
+        good = [r for r in ok if (r.get("chamfer_l1") or 1) <= 0.03 and r.get("shape_right") and r.get("colour_right")
+                and (r.get("mark_front_only") is not False)]
+        out.append({"stages": "1+3", "shape": shape, "prompts": len(rs), "failed": len(rs) - len(ok), "chamfer_l1": _mean(ok, "chamfer_l1"),
+                    "fscore_1pct": _mean(ok, "fscore_1pct"), "colour_right": _mean(ok, "colour_right"),
+                    "shape_right": _mean(ok, "shape_right"), "mark_front_only": _mean(ok, "mark_front_only"), "success": len(good) / len(rs)})
     return out
 
 
@@ -213,9 +243,11 @@ def markdown(summary: list[dict], coverage: list[dict], machine: str, seeds: lis
         md += [f"| {s['config']} | {s['runs']} | {_fmt(s['chamfer_l1'], '.4f')} | {_fmt(s['fscore_1pct'], '.3f')} | {_fmt(s['r_at_1_colour'], '.2f')} |" for s in seeds]
     if coverage:
         md += ["", "The fast preset, stages 1+3, over every plain toy prompt (7 colours per shape), seed 0; success: Chamfer ≤ 0.03 with the right shape and colour:", "",
-               "| stages | shape | prompts | Chamfer-L1 | F@1% | shape right | colour right | success |", "|" + "---|" * 8]
+               "| stages | shape | prompts | failed | Chamfer-L1 | F@1% | shape right | colour right | mark on the front only | success |",
+               "|" + "---|" * 10]
         for c in coverage:
-            md.append(f"| {c['stages']} | {c['shape']} | {c['prompts']} | {c['chamfer_l1']:.4f} | {c['fscore_1pct']:.3f} | {c['shape_right']:.2f} | {c['colour_right']:.2f} | {c['success']:.2f} |")
+            md.append(f"| {c['stages']} | {c['shape']} | {c['prompts']} | {c['failed']} | {_fmt(c['chamfer_l1'], '.4f')} | {_fmt(c['fscore_1pct'], '.3f')} | "
+                      f"{_fmt(c['shape_right'], '.2f')} | {_fmt(c['colour_right'], '.2f')} | {_fmt(c['mark_front_only'], '.2f')} | {c['success']:.2f} |")
     return "\n".join(md) + "\n"
 
 
@@ -226,11 +258,14 @@ def run_bench(out_dir: Path, quick: bool = False, workers: int | None = None) ->
     workers = workers or os.cpu_count() or 1
     t0 = time.time()
     rows: list[dict] = []
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        for chain_rows in pool.map(run_chain, jobs):
+    with ThreadPoolExecutor(max_workers=workers) as pool, open(out_dir / "rows.jsonl", "w") as log:
+        for chain_rows in pool.map(run_chain_safely, jobs):
             for row in chain_rows:
                 rows.append(row)
-                print(json.dumps(row), flush=True)
+                line = json.dumps(finite_or_null(row), allow_nan=False)
+                print(line, flush=True)
+                log.write(line + "\n")
+                log.flush()
     elapsed = time.time() - t0
     summary = summarise(rows)
     coverage = coverage_by_shape(rows)
@@ -238,8 +273,8 @@ def run_bench(out_dir: Path, quick: bool = False, workers: int | None = None) ->
     seeds = summarise(seed_rows, tag=None) if any("seeds" in r["tags"] for r in rows) else None
     machine = (f"{len(jobs)} chains, {len(rows)} scored runs in {elapsed / 60:.1f} min on {os.cpu_count()} CPU cores, "
                f"{workers} workers with 1 torch thread each")
-    (out_dir / "bench.json").write_text(json.dumps({"machine": machine, "elapsed_s": elapsed, "rows": rows, "summary": summary,
-                                                    "seeds": seeds, "coverage": coverage}, indent=2) + "\n")
+    everything = {"machine": machine, "elapsed_s": elapsed, "rows": rows, "summary": summary, "seeds": seeds, "coverage": coverage}
+    (out_dir / "bench.json").write_text(json.dumps(finite_or_null(everything), indent=2, allow_nan=False) + "\n")
     with open(out_dir / "bench.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}))
         w.writeheader()

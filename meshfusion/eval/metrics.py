@@ -35,6 +35,8 @@ def normal_consistency(a, b, n: int = 20000, seed: int = 0) -> float:
 
     va, fa = _as_vf(a)
     vb, fb = _as_vf(b)
+    if len(fa) == 0 or len(fb) == 0:
+        return 0.0
     na, nb = _face_normals(va, fa), _face_normals(vb, fb)
     out = []
     for (vs, fs, ns), (vt, ft, nt), sd in (((va, fa, na), (vb, fb, nb), seed), ((vb, fb, nb), (va, fa, na), seed + 1)):
@@ -131,8 +133,9 @@ def mark_placement(mesh, prompt: ToyPrompt, n: int = 20000) -> dict:
             "mark_front_only": share["front"] >= 0.5 and max(others) < 0.25}
 
 
-def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000) -> dict:
-    """Geometry, colour, evaluator verdict (and mark placement) of a mesh for a toy prompt."""
+def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000, light: bool = False) -> dict:
+    """Geometry, colour, evaluator verdict (and mark placement) of a mesh for a toy prompt.
+    light: only Chamfer, F-scores and genus (the per-stage numbers of `meshfusion eval`)."""
     from meshfusion.mesh.distance import chamfer_l1
     from meshfusion.toyworld.shapes import ground_truth_mesh, prompt_albedo
 
@@ -145,9 +148,11 @@ def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000) 
     out["chamfer_l1"] = chamfer_l1(mesh, gt, n=n)
     out["fscore_1pct"] = fscore(mesh, gt, 0.01 * diag, n=n // 2)
     out["fscore_2pct"] = fscore(mesh, gt, 0.02 * diag, n=n // 2)
+    out["genus"] = genus(mesh)
+    if light:
+        return out
     out["normal_consistency"] = normal_consistency(mesh, gt, n=n // 5)
     out["volumetric_iou"] = volumetric_iou(mesh, gt)
-    out["genus"] = genus(mesh)
     pts, normals, cols = surface_colours(mesh, 20000)
     if prompt.colour:
         # Colour error against the true albedo at the closest ground-truth point's region.

@@ -24,12 +24,12 @@ def write_run_report(run_dir: Path) -> Path:
 
     A scoring failure does not lose the report: the page says what failed (and so does stderr).
     """
-    from meshfusion.eval.run_eval import evaluate_run
+    from meshfusion.eval.run_eval import evaluate_run, finite_or_null
 
     run_dir = Path(run_dir)
     try:
         evaluation = evaluate_run(run_dir)
-        atomic_write_text(run_dir / "eval.json", json.dumps(evaluation, indent=2, default=str) + "\n")
+        atomic_write_text(run_dir / "eval.json", json.dumps(finite_or_null(evaluation), indent=2, default=str, allow_nan=False) + "\n")
     except Exception as e:  # noqa: BLE001  (the run itself succeeded; the report says what failed)
         evaluation = {"error": f"{type(e).__name__}: {e}".splitlines()[0]}
         print(f"warning: could not score {run_dir}: {evaluation['error']}", file=sys.stderr)

@@ -9,9 +9,21 @@ report, the capacity used (field parameters, tets, faces) and each stage's wall 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 from meshfusion.errors import UserError
+
+
+def finite_or_null(x):
+    """x with every NaN or infinity replaced by None, so that the JSON is strict (browsers, jq)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: finite_or_null(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_or_null(v) for v in x]
+    return x
 
 
 def _stage_stats(run_dir: Path, name: str) -> dict:
@@ -24,26 +36,34 @@ def _last_stage(record: dict) -> str | None:
     return max(done)[1] if done else None
 
 
-def _capacity(record: dict, stages: dict, mesh) -> dict:
+def _capacity(run_dir: Path, record: dict, stages: dict, mesh) -> dict:
     """What the run modelled against what the scene needs: field parameters and tets in use, and
     the final faces against the fewest faces within stage 3's error bound (stage 3's own output
     is that by construction; any other final mesh is simplified here to find out)."""
-    max_error = float(record["config"].get("stage3", {}).get("max_error", 0.005))
+    s3 = record["config"].get("stage3", {})
+    max_error = float(s3.get("max_error", 0.005))
     out: dict = {"final_stage": _last_stage(record), "final_faces": int(len(mesh.faces)), "error_bound": max_error}
     for name, st in stages.items():
         for key in ("field_parameters", "field_parameters_in_use", "tets", "tets_in_use", "faces"):
             if key in st["capacity"]:
                 out[f"{name}_{key}"] = st["capacity"][key]
-    if out["final_stage"] == "stage3":
+    if out["final_stage"] == "stage3" and s3.get("max_faces") is None:
         out["faces_needed"] = out["final_faces"]
-    else:
-        from meshfusion.mesh.io import MeshInputError
-        from meshfusion.mesh.pipeline import clean_mesh
+        return out
+    # a face cap may have bound stage 3: simplify its input again without one
+    source = mesh
+    stage3_input = record["stages"].get("stage3", {}).get("input") if out["final_stage"] == "stage3" else None
+    if stage3_input and (run_dir / stage3_input / "mesh.glb").is_file():
+        import trimesh
 
-        try:
-            out["faces_needed"] = int(len(clean_mesh(mesh, max_error=max_error).mesh.faces))
-        except MeshInputError:
-            out["faces_needed"] = None
+        source = trimesh.load(run_dir / stage3_input / "mesh.glb", force="mesh", process=False)
+    from meshfusion.mesh.io import MeshInputError
+    from meshfusion.mesh.pipeline import clean_mesh
+
+    try:
+        out["faces_needed"] = int(len(clean_mesh(source, max_error=max_error).mesh.faces))
+    except MeshInputError:
+        out["faces_needed"] = None
     return out
 
 
@@ -70,7 +90,7 @@ def evaluate_run(run_dir: Path, with_evaluator: bool = True) -> dict:
 
     q = quality_report(mesh, check_self_intersections=len(mesh.faces) < 200000)
     out["quality"] = q
-    out["capacity"] = _capacity(record, out["stages"], mesh)
+    out["capacity"] = _capacity(run_dir, record, out["stages"], mesh)
     try:
         from meshfusion.prompt import parse_toy_prompt
 
@@ -90,7 +110,8 @@ def evaluate_run(run_dir: Path, with_evaluator: bool = True) -> dict:
             stage_mesh = run_dir / name / "mesh.glb"
             if stage_mesh.exists() and name != "stage3":
                 m = trimesh.load(stage_mesh, force="mesh", process=False)
-                out["stages"][name]["accuracy"] = {k: v for k, v in evaluate_toy_mesh(m, toy.without_view(), None, n=30000).items() if k in ("chamfer_l1", "fscore_1pct", "genus")}
+                acc = evaluate_toy_mesh(m, toy.without_view(), None, n=30000, light=True)
+                out["stages"][name]["accuracy"] = {k: v for k, v in acc.items() if k in ("chamfer_l1", "fscore_1pct", "genus")}
     return out
 
 

@@ -6,7 +6,8 @@ Failure modes (issue 7): success over seeds per shape; Janus on marked objects w
 view-dependent prompts; a guidance-scale sweep (collapse / saturation); learning-rate and
 step-count extremes; the empty-scene collapse and the fill-the-box failure of NeRF density (rates
 over every run of the suite); DMTet losing topology (the torus' genus before and after stage 2);
-a NaN injected mid-run and recovered.
+a NaN injected mid-run and recovered. The DMTet check compares the genus of stage 1's mesh with
+that of stage 2's own mesh (before stage 3).
 
 The recorded rates live in `stability_baseline.json` beside this file (`--record` rewrites it).
 Every run compares its rates with them and lists each one that got worse; the slow test
@@ -23,7 +24,8 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from meshfusion.eval.bench import Chain, Job, run_chain
+from meshfusion.eval.bench import Chain, Job, run_chain_safely
+from meshfusion.eval.run_eval import finite_or_null
 
 BASELINE = Path(__file__).with_name("stability_baseline.json")
 SHAPE_PROMPTS = ["a red cube", "a green torus", "a blue sphere", "a yellow cone", "an orange pyramid", "a white cylinder"]
@@ -82,10 +84,12 @@ def _mean(xs) -> float:
 def group_rates(group: Group, runs: list[list[dict]], run_dirs: list[Path]) -> dict:
     """The rates of one group from its chains' rows (one list of rows per seed)."""
     if group.name.startswith("dmtet"):
-        kept = [len(rows) == 2 and rows[0].get("genus") is not None and rows[0].get("genus") == rows[1].get("genus") for rows in runs]
-        final = [rows[-1] for rows in runs]
-        return {"runs": len(runs), "genus_kept": _mean(kept), "genus_1_after": _mean(r.get("genus") == 1 for r in final),
-                "chamfer_mean": _mean(r.get("chamfer_l1") for r in final)}
+        # genus of stage 1's mesh (the "1" row) against stage 2's own mesh (before stage 3 simplifies it)
+        before = [rows[0].get("genus") for rows in runs]
+        after = [rows[1].get("stage2_genus") if len(rows) == 2 else None for rows in runs]
+        kept = [b is not None and b == a for b, a in zip(before, after)]
+        return {"runs": len(runs), "genus_kept": _mean(kept), "genus_1_after": _mean(a == 1 for a in after),
+                "chamfer_mean": _mean(rows[-1].get("chamfer_l1") for rows in runs)}
     rows = [r[0] for r in runs]
     if group.name.startswith("NaN"):
         log = run_dirs[0] / "log.txt"
@@ -109,14 +113,14 @@ def run_suite(out_dir: Path, seeds: int = 5, workers: int | None = None) -> dict
     jobs = [(g, Job(g.chain, g.prompt, s, out_dir / "runs" / slugify(g.name) / f"s{s}")) for g in gs for s in g.seeds]
     jobs.sort(key=lambda gj: "600" not in gj[0].name)  # the longest run first
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        done = list(pool.map(lambda gj: run_chain(gj[1]), jobs))
+        done = list(pool.map(lambda gj: run_chain_safely(gj[1]), jobs))
     results: dict[str, dict] = {}
     for g in gs:
         mine = [(j, rows) for (gg, j), rows in zip(jobs, done) if gg is g]
         mine.sort(key=lambda m: m[0].seed)
         for j, rows in mine:
             for r in rows:
-                print(json.dumps({"group": g.name} | r), flush=True)
+                print(json.dumps(finite_or_null({"group": g.name} | r), allow_nan=False), flush=True)
         results[g.name] = group_rates(g, [rows for _, rows in mine], [j.out for j, _ in mine])
     every = [classify(rows[0], g.prompt) for (g, _), rows in zip(jobs, done) if not g.name.startswith(("NaN", "dmtet"))]
     results["all runs: empty-scene collapse and box fill"] = {"runs": len(every), "collapse": _mean(c["collapse"] for c in every),
@@ -163,23 +167,26 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--record", action="store_true", help=f"write the measured rates to {BASELINE.name} as the new baseline")
     args = ap.parse_args(argv)
+    if args.seeds < 1 or (args.workers is not None and args.workers < 1):
+        print("error: --seeds and --workers must be at least 1", file=sys.stderr)
+        return 2
+    if not args.record and not BASELINE.exists():
+        print(f"error: no recorded baseline ({BASELINE}): run with --record first", file=sys.stderr)
+        return 2
     results = run_suite(args.out, args.seeds, args.workers)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "stability.json").write_text(json.dumps(results, indent=2) + "\n")
+    (args.out / "stability.json").write_text(json.dumps(finite_or_null(results), indent=2, allow_nan=False) + "\n")
     md = markdown(results)
     (args.out / "stability.md").write_text(md)
     print(md)
     if args.record:
-        BASELINE.write_text(json.dumps({"seeds": args.seeds, "groups": results}, indent=2) + "\n")
+        BASELINE.write_text(json.dumps(finite_or_null({"seeds": args.seeds, "groups": results}), indent=2, allow_nan=False) + "\n")
         print(f"recorded as the baseline: {BASELINE}")
-        return 0
-    if not BASELINE.exists():
-        print("no recorded baseline: run with --record first")
         return 0
     baseline = json.loads(BASELINE.read_text())
     if baseline.get("seeds") != args.seeds:
-        print(f"the baseline was recorded with --seeds {baseline.get('seeds')}: rates are not comparable")
-        return 0
+        print(f"error: the baseline was recorded with --seeds {baseline.get('seeds')}: rates measured with {args.seeds} are not comparable", file=sys.stderr)
+        return 2
     worse = regressions(results, baseline)
     print("\n".join(["worse than recorded:"] + worse) if worse else "no rate worse than recorded")
     return 1 if worse else 0

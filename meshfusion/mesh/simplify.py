@@ -15,14 +15,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Callable
 
-from concurrent.futures import ThreadPoolExecutor
+import threading
 
 import numpy as np
 
 from meshfusion.mesh.distance import SurfaceQuery, sample_surface
 
 AGG = 3.0
-_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="hausdorff")
 
 
 @dataclass
@@ -60,10 +59,25 @@ class ErrorProbe:
             rng = np.random.default_rng(self.seed + 2)
             cand_pts = cand_pts[rng.choice(len(cand_pts), 2 * self.n_samples, replace=False)]
         # the two directions run on two threads: the k-d tree queries and numpy's big array
-        # operations release the GIL (measured 1.35x on 2 cores)
-        forward = _POOL.submit(lambda: SurfaceQuery(v, f).max_distance(self.ref_points, stop_above=stop_above))
-        d_back = self.query.max_distance(cand_pts, stop_above=stop_above)
-        return max(d_back, forward.result())
+        # operations release the GIL (measured 1.35x on 2 cores). A thread per call (not a pool):
+        # nothing outlives the call, so clean_mesh stays safe to call from threads and after fork.
+        forward: dict = {}
+
+        def reference_to_candidate():
+            try:
+                forward["d"] = SurfaceQuery(v, f).max_distance(self.ref_points, stop_above=stop_above)
+            except BaseException as e:  # noqa: BLE001  (re-raised below, in the caller's thread)
+                forward["error"] = e
+
+        worker = threading.Thread(target=reference_to_candidate)
+        worker.start()
+        try:
+            d_back = self.query.max_distance(cand_pts, stop_above=stop_above)
+        finally:
+            worker.join()
+        if "error" in forward:
+            raise forward["error"]
+        return max(d_back, forward["d"])
 
 
 def simplify_to_count(v: np.ndarray, f: np.ndarray, target: int, error_scale: float) -> tuple[np.ndarray, np.ndarray]:
