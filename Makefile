@@ -67,6 +67,7 @@ demo: setup
 	@echo
 	@echo "mesh:    $(DEMO_DIR)/mesh.glb  (also mesh.obj, mesh.ply)"
 	@if [ -f $(DEMO_DIR)/preview.png ]; then echo "preview: $(DEMO_DIR)/preview.png"; else echo "preview: (none written by the stages yet)"; fi
+	@if [ -f $(DEMO_DIR)/report.html ]; then echo "report:  $(DEMO_DIR)/report.html  (previews, loss curves, timings, scores; opens offline)"; fi
 	@echo "details: $(BIN)/meshfusion info $(DEMO_DIR)"
 
 bench: setup
