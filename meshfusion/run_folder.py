@@ -183,3 +183,18 @@ def stage_files(run_dir: Path, number: int) -> list[str]:
     if not folder.is_dir():
         return []
     return sorted(p.name for p in folder.iterdir() if not p.name.startswith("."))
+
+
+METRICS_FILE = "metrics.json"  # per stage: [{"step": n, "loss": ..., ...}, ...], one entry per step
+
+
+def load_metrics_history(stage_dir: Path, upto: int | None = None) -> list[dict]:
+    """A stage's per-step metrics (empty if none); with `upto`, only the steps a resume keeps."""
+    path = Path(stage_dir) / METRICS_FILE
+    try:
+        history = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(history, list):
+        return []
+    return [h for h in history if isinstance(h, dict) and (upto is None or h.get("step", 0) <= upto)]

@@ -39,6 +39,7 @@ from meshfusion import checkpoint as ckpt
 from meshfusion import run_folder as rf
 from meshfusion.config import RunConfig, config_from_dict, config_to_dict, resume_conflicts
 from meshfusion.errors import UserError
+from meshfusion.run_folder import METRICS_FILE, load_metrics_history
 
 KEEP_CHECKPOINTS = 2
 
@@ -407,21 +408,6 @@ def _restore(session: _Session, ctx: StageContext, stage: Stage) -> tuple[int, d
     _set_rng_state(tensors, meta["rng"], ctx.generator)
     session.logger.info(f"{stage.name}: resumed from {path.name} (step {meta['step']})")
     return int(meta["step"]), dict(meta.get("metrics") or {})
-
-
-METRICS_FILE = "metrics.json"  # per stage: [{"step": n, "loss": ..., ...}, ...], one entry per step
-
-
-def load_metrics_history(stage_dir: Path, upto: int | None = None) -> list[dict]:
-    """A stage's per-step metrics (empty if none); with `upto`, only the steps a resume keeps."""
-    path = Path(stage_dir) / METRICS_FILE
-    try:
-        history = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return []
-    if not isinstance(history, list):
-        return []
-    return [h for h in history if isinstance(h, dict) and (upto is None or h.get("step", 0) <= upto)]
 
 
 def run_stage(session: _Session, number: int, module: StageModule, input_stage: int | None, prompt: str) -> Path:

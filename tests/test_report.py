@@ -37,7 +37,7 @@ def test_report_is_self_contained(reported_run):
 
 
 def test_runner_keeps_every_steps_metrics(reported_run):
-    from meshfusion.runner import load_metrics_history
+    from meshfusion.run_folder import load_metrics_history
 
     history = load_metrics_history(reported_run / "stage1")
     assert [h["step"] for h in history] == list(range(1, 13))
@@ -67,7 +67,7 @@ def test_report_renders_in_headless_chromium(reported_run, tmp_path):
 
 def test_metrics_history_survives_a_failure_and_resume(in_process, tmp_path, monkeypatch):
     """A stage that dies after its step-5 checkpoint and is resumed has each step's metrics once, in order."""
-    from meshfusion.runner import load_metrics_history
+    from meshfusion.run_folder import load_metrics_history
 
     monkeypatch.setenv("MESHFUSION_TEST_FAIL_AT", "stage1:8")
     code, _, _ = in_process("run", "a red cube", "--stages", "1", "--out", "run", "--set", "stage1.steps=12",

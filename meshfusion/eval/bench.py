@@ -154,9 +154,14 @@ def plan_jobs(out_root: Path, quick: bool) -> list[Job]:
     return sorted(jobs, key=lambda j: (order[j.chain.name], len(j.chain.combos) == 1))
 
 
-def _mean(rows: list[dict], key: str) -> float:
-    vals = [float(r[key]) for r in rows if r.get(key) is not None]
+def mean_of(values) -> float:
+    """Mean of the values that are not None (NaN when there are none)."""
+    vals = [float(v) for v in values if v is not None]
     return sum(vals) / len(vals) if vals else float("nan")
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    return mean_of(r.get(key) for r in rows)
 
 
 def summarise(rows: list[dict], tag: str | None = "core") -> list[dict]:

@@ -159,10 +159,13 @@ def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000, 
         truth = prompt_albedo(prompt, pts, normals)
         out["albedo_error"] = float(np.abs(cols - truth).mean())
     if evaluator is not None:
-        out["judged"] = judge_mesh(mesh, evaluator)
+        from meshfusion.eval.evaluator import judge
+
+        views = four_view_images(mesh)  # [4, 3, 32, 32]: the verdict and R@1 see the same renders
+        out["judged"] = judge(evaluator, views)
         out["shape_right"] = out["judged"]["shape"] == prompt.shape
         out["colour_right"] = prompt.colour is None or out["judged"]["colour"] == prompt.colour
-        out |= r_precision(mesh, prompt, evaluator)
+        out |= r_precision(views, four_view_images(mesh, textureless=True), prompt, evaluator)
     if prompt.mark:
         out |= mark_placement(mesh, prompt)
     return out
@@ -179,23 +182,18 @@ def four_view_images(mesh, size: int = 32, textureless: bool = False):
     return torch.from_numpy(imgs).permute(0, 3, 1, 2).contiguous()
 
 
-def judge_mesh(mesh, evaluator) -> dict:
-    from meshfusion.eval.evaluator import judge
-
-    return judge(evaluator, four_view_images(mesh))
-
-
-def r_precision(mesh, prompt: ToyPrompt, evaluator) -> dict:
+def r_precision(views, textureless_views, prompt: ToyPrompt, evaluator) -> dict:
     """R@1 as DreamFusion's Table 1 computes it: does the evaluator rank the true prompt first?
 
-    Colour renders rank all plain and marked toy prompts; textureless renders rank the six shapes.
+    views [4, 3, H, W]: the colour renders, which rank all plain and marked toy prompts;
+    textureless_views [4, 3, H, W]: shading only, which rank the six shapes.
     """
     from meshfusion.eval.evaluator import prompt_log_scores
     from meshfusion.toyworld.world import SHAPES, marked_prompts, plain_prompts
 
     everything = plain_prompts() + marked_prompts()
-    scores = prompt_log_scores(evaluator, four_view_images(mesh), everything)
+    scores = prompt_log_scores(evaluator, views, everything)
     colour_hit = everything[int(scores.argmax())] == prompt.without_view()
     shapes = [ToyPrompt(s) for s in SHAPES]
-    tex = prompt_log_scores(evaluator, four_view_images(mesh, textureless=True), shapes, use_colour=False)
+    tex = prompt_log_scores(evaluator, textureless_views, shapes, use_colour=False)
     return {"r_at_1_colour": float(colour_hit), "r_at_1_textureless": float(shapes[int(tex.argmax())].shape == prompt.shape)}

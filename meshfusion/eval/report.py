@@ -88,7 +88,7 @@ def svg_curve(steps: list[float], values: list[float], label: str, width: int = 
 
 
 def _stage_section(run_dir: Path, name: str, st: dict, evaluation: dict) -> str:
-    from meshfusion.runner import load_metrics_history
+    from meshfusion.run_folder import load_metrics_history
 
     stage_dir = run_dir / name
     parts = [f"<h2>{html.escape(name)}</h2>"]

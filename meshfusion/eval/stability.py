@@ -24,7 +24,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from meshfusion.eval.bench import Chain, Job, run_chain_safely
+from meshfusion.eval.bench import Chain, Job, mean_of, run_chain_safely
 from meshfusion.eval.run_eval import finite_or_null
 
 BASELINE = Path(__file__).with_name("stability_baseline.json")
@@ -76,11 +76,6 @@ def groups(seeds: int) -> list[Group]:
     return out
 
 
-def _mean(xs) -> float:
-    xs = [float(x) for x in xs if x is not None]
-    return sum(xs) / len(xs) if xs else float("nan")
-
-
 def group_rates(group: Group, runs: list[list[dict]], run_dirs: list[Path]) -> dict:
     """The rates of one group from its chains' rows (one list of rows per seed)."""
     if group.name.startswith("dmtet"):
@@ -88,18 +83,18 @@ def group_rates(group: Group, runs: list[list[dict]], run_dirs: list[Path]) -> d
         before = [rows[0].get("genus") for rows in runs]
         after = [rows[1].get("stage2_genus") if len(rows) == 2 else None for rows in runs]
         kept = [b is not None and b == a for b, a in zip(before, after)]
-        return {"runs": len(runs), "genus_kept": _mean(kept), "genus_1_after": _mean(a == 1 for a in after),
-                "chamfer_mean": _mean(rows[-1].get("chamfer_l1") for rows in runs)}
+        return {"runs": len(runs), "genus_kept": mean_of(kept), "genus_1_after": mean_of(a == 1 for a in after),
+                "chamfer_mean": mean_of(rows[-1].get("chamfer_l1") for rows in runs)}
     rows = [r[0] for r in runs]
     if group.name.startswith("NaN"):
         log = run_dirs[0] / "log.txt"
         ok = rows[0]["returncode"] == 0 and log.exists() and "NaN/inf at step 40" in log.read_text()
         return {"runs": 1, "recovered": float(ok)}
     cls = [classify(r, group.prompt) for r in rows]
-    out = {"runs": len(rows), **{k: _mean(c[k] for c in cls) for k in ("success", "collapse", "fill", "crashed")},
-           "chamfer_mean": _mean(r.get("chamfer_l1") for r in rows)}
+    out = {"runs": len(rows), **{k: mean_of(c[k] for c in cls) for k in ("success", "collapse", "fill", "crashed")},
+           "chamfer_mean": mean_of(r.get("chamfer_l1") for r in rows)}
     if group.name.startswith("janus"):
-        out |= {"mark_front_only": _mean(bool(r.get("mark_front_only")) for r in rows), "janus": _mean(bool(r.get("janus")) for r in rows)}
+        out |= {"mark_front_only": mean_of(bool(r.get("mark_front_only")) for r in rows), "janus": mean_of(bool(r.get("janus")) for r in rows)}
     return out
 
 
@@ -123,8 +118,8 @@ def run_suite(out_dir: Path, seeds: int = 5, workers: int | None = None) -> dict
                 print(json.dumps(finite_or_null({"group": g.name} | r), allow_nan=False), flush=True)
         results[g.name] = group_rates(g, [rows for _, rows in mine], [j.out for j, _ in mine])
     every = [classify(rows[0], g.prompt) for (g, _), rows in zip(jobs, done) if not g.name.startswith(("NaN", "dmtet"))]
-    results["all runs: empty-scene collapse and box fill"] = {"runs": len(every), "collapse": _mean(c["collapse"] for c in every),
-                                                              "fill": _mean(c["fill"] for c in every)}
+    results["all runs: empty-scene collapse and box fill"] = {"runs": len(every), "collapse": mean_of(c["collapse"] for c in every),
+                                                              "fill": mean_of(c["fill"] for c in every)}
     return results
 
 
