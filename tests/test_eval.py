@@ -144,3 +144,21 @@ def test_scores_are_strict_json():
 
     x = finite_or_null({"a": float("nan"), "b": [1.0, float("inf")], "c": {"d": -float("inf"), "e": 2}})
     assert json.loads(json.dumps(x, allow_nan=False)) == {"a": None, "b": [1.0, None], "c": {"d": None, "e": 2}}
+
+
+def test_the_evaluators_shape_branch_cannot_see_colour_or_brightness():
+    """The shape branch reads standardised luminance: a render and the same render with its luminance
+    scaled and shifted give the same shape logits; the colour branch does see the change."""
+    import torch
+
+    from meshfusion.eval.evaluator import ToyEvaluator, standardised_luminance
+
+    torch.manual_seed(0)
+    grey = torch.rand(2, 1, 32, 32).expand(2, 3, 32, 32)  # grey images: luminance = the value
+    darker = 0.5 * grey + 0.1
+    torch.testing.assert_close(standardised_luminance(darker), standardised_luminance(grey), atol=1e-5, rtol=0)
+    model = ToyEvaluator().eval()
+    with torch.no_grad():
+        (s1, c1, _), (s2, c2, _) = model(grey), model(darker)
+    torch.testing.assert_close(s1, s2, atol=1e-4, rtol=0)
+    assert (c1 - c2).abs().max() > 1e-3

@@ -5,6 +5,12 @@ log-probabilities over views. Trained with another seed than the prior and extra
 background, scale, blur, noise via kornia), with the held-out combinations left out, and with 25%
 textureless renders (white albedo, shaded) whose colour and mark labels are ignored, so that it also
 judges shape on textureless renders (DreamFusion's R-precision protocol).
+
+Two branches. The shape branch sees only the image's luminance, standardised per image (zero mean,
+unit deviation) and with a random gamma in training, so it cannot read shape off colour: with one
+RGB network, measured on the held-out combinations (never in training), "a purple torus" was named
+a torus in 0/100 renders and "an orange cone" a cone in 26/100, because each colour had been seen
+with the other shapes only. The colour branch sees RGB and predicts body colour and mark.
 """
 
 from __future__ import annotations
@@ -24,27 +30,40 @@ EVAL_RESOLUTION = 32
 WEIGHTS = Path(__file__).parent.parent / "priors" / "weights" / "evaluator.safetensors"
 
 
+def _cnn(cin: int, width: int) -> nn.Sequential:
+    def block(a, b):
+        return nn.Sequential(nn.Conv2d(a, b, 3, padding=1), nn.GroupNorm(8, b), nn.SiLU(), nn.Conv2d(b, b, 3, padding=1), nn.GroupNorm(8, b), nn.SiLU())
+
+    return nn.Sequential(block(cin, width), nn.MaxPool2d(2), block(width, 2 * width), nn.MaxPool2d(2), block(2 * width, 4 * width),
+                         nn.AdaptiveAvgPool2d(1), nn.Flatten())
+
+
+def standardised_luminance(images: torch.Tensor, gamma: torch.Tensor | None = None) -> torch.Tensor:
+    """images [B, 3, H, W] in [0, 1] → luminance [B, 1, H, W] with zero mean and unit deviation per image
+    (after the optional gamma [B]): what the shape branch sees."""
+    y = (0.299 * images[:, 0] + 0.587 * images[:, 1] + 0.114 * images[:, 2]).clamp(0, 1).unsqueeze(1)
+    if gamma is not None:
+        y = y.clamp_min(1e-4) ** gamma.view(-1, 1, 1, 1)
+    return (y - y.mean(dim=(2, 3), keepdim=True)) / y.std(dim=(2, 3), keepdim=True).clamp_min(1e-3)
+
+
 class ToyEvaluator(nn.Module):
     """images [B, 3, 32, 32] in [0, 1] → logits for shape [B, 6], colour [B, 7], mark [B, 8] (0 = no mark)."""
 
     def __init__(self, width: int = 32):
         super().__init__()
-
-        def block(cin, cout):
-            return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.GroupNorm(8, cout), nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1), nn.GroupNorm(8, cout), nn.SiLU())
-
-        self.features = nn.Sequential(
-            block(3, width), nn.MaxPool2d(2), block(width, 2 * width), nn.MaxPool2d(2), block(2 * width, 4 * width), nn.AdaptiveAvgPool2d(1), nn.Flatten()
-        )
+        self.shape_features = _cnn(1, width)
+        self.colour_features = _cnn(3, width // 2)
         self.shape_head = nn.Linear(4 * width, len(SHAPES))
-        self.colour_head = nn.Linear(4 * width, len(COLOURS))
-        self.mark_head = nn.Linear(4 * width, len(COLOURS) + 1)
+        self.colour_head = nn.Linear(2 * width, len(COLOURS))
+        self.mark_head = nn.Linear(2 * width, len(COLOURS) + 1)
 
-    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, images: torch.Tensor, gamma: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if images.shape[-1] != EVAL_RESOLUTION:
             images = nn.functional.interpolate(images, size=(EVAL_RESOLUTION,) * 2, mode="bilinear", antialias=True, align_corners=False)
-        f = self.features(images * 2 - 1)
-        return self.shape_head(f), self.colour_head(f), self.mark_head(f)
+        fs = self.shape_features(standardised_luminance(images, gamma))
+        fc = self.colour_features(images * 2 - 1)
+        return self.shape_head(fs), self.colour_head(fc), self.mark_head(fc)
 
 
 def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True) -> torch.Tensor:
@@ -142,7 +161,7 @@ def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1
         ys = torch.tensor([SHAPES.index(o.shape) for o in objs])
         yc = torch.tensor([COLOURS.index(o.colour) for o in objs])
         ym = torch.tensor([COLOURS.index(o.mark) + 1 if o.mark else 0 for o in objs])
-        ls, lc, lm = model(x)
+        ls, lc, lm = model(x, gamma=torch.exp(0.5 * torch.randn(batch, generator=gen)))  # gamma ~ logN(0, 0.5)
         keep = (~tex).float()
         loss = ce(ls, ys).mean() + (keep * (ce(lc, yc) + ce(lm, ym))).sum() / keep.sum().clamp_min(1)
         opt.zero_grad()
@@ -171,7 +190,7 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
     gen = torch.Generator().manual_seed(seed)
     everything = sorted(HELD_OUT, key=lambda p: p.caption()) if held_out_only else plain_prompts() + marked_prompts()
     objs = [rng.choice(everything) for _ in range(n)]
-    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0}
+    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0, "plain": 0, "plain_colour": 0}
     with torch.no_grad():
         for i in range(0, n, 100):
             chunk = objs[i : i + 100]
@@ -183,8 +202,14 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
                     correct["coloured"] += 1
                     correct["colour"] += int(lc[k].argmax()) == COLOURS.index(o.colour)
                     correct["mark"] += int(lm[k].argmax()) == (COLOURS.index(o.mark) + 1 if o.mark else 0)
+                    if not o.mark:
+                        correct["plain"] += 1
+                        correct["plain_colour"] += int(lc[k].argmax()) == COLOURS.index(o.colour)
     nc = max(correct["coloured"], 1)
-    return {"shape_acc": correct["shape"] / n, "colour_acc": correct["colour"] / nc, "mark_acc_single_view": correct["mark"] / nc, "renders": n, "seed": seed}
+    # A marked object seen from its front shows mostly the mark: its body colour is ambiguous in one view.
+    return {"shape_acc": correct["shape"] / n, "colour_acc": correct["colour"] / nc,
+            "colour_acc_plain_objects": correct["plain_colour"] / max(correct["plain"], 1),
+            "mark_acc_single_view": correct["mark"] / nc, "renders": n, "seed": seed}
 
 
 if __name__ == "__main__":
