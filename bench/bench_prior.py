@@ -35,6 +35,7 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
     g = torch.Generator().manual_seed(seed)
     flat = [p for p in prompts for _ in range(n)]
     shape_ok = colour_ok = mark_ok = 0
+    plain = plain_colour_ok = 0
     per_prompt: dict[str, list[int]] = {}
     for i in range(0, len(flat), chunk):
         ps = flat[i : i + chunk]
@@ -49,14 +50,20 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
             per_prompt.setdefault(p.caption(), []).append(int(ok_s and ok_c))
             if p.mark:
                 mark_ok += int(m[k]) == COLOURS.index(p.mark) + 1
+            else:
+                plain += 1
+                plain_colour_ok += ok_c
     total = len(flat)
     marked = sum(1 for p in flat if p.mark)
     worst = sorted(((sum(v) / len(v), k) for k, v in per_prompt.items()))[:5]
+    # One view of a marked object often shows mostly its mark, so its body colour is ambiguous even
+    # on true renders (the evaluator names it right in about 90% of them): colour is also given over plain prompts.
     return {"samples": total, "shape_acc": shape_ok / total, "colour_acc": colour_ok / total,
+            "colour_acc_plain_prompts": plain_colour_ok / max(plain, 1),
             "mark_acc_single_view": mark_ok / max(marked, 1), "worst_prompts": [(k, round(a, 3)) for a, k in worst]}
 
 
-def view_word_effect(model, n=32, steps=20, guidance=3.0):
+def view_word_effect(model, n=32, steps=20, guidance=7.5):
     """Share of mark-coloured pixels in samples of 'a white cube with a red front' with the front vs the back view word."""
     red = torch.tensor(ALBEDO["red"]).view(1, 3, 1, 1)
     out = {}
@@ -90,7 +97,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--steps", type=int, default=20, help="DDIM steps")
-    ap.add_argument("--guidance", type=float, default=3.0)
+    # 7.5, as `meshfusion prior sample`: at 3 the samples drift in colour (a red cube comes out orange, brown or purple).
+    ap.add_argument("--guidance", type=float, default=7.5)
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--update-card", action="store_true")
@@ -102,7 +110,7 @@ def main():
     res = {
         "training_prompts": sample_accuracy(model, evaluator, training_prompts(), args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
-        "view_word": view_word_effect(model),
+        "view_word": view_word_effect(model, guidance=args.guidance),
         "sds_ms_batch1_cfg": {"32": round(sds_speed(32), 2), "64": round(sds_speed(64), 2)},
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,
         "bench_seconds": round(time.time() - t0, 1),

@@ -1,8 +1,5 @@
-# Fast preset: about a minute for all three stages on a laptop CPU (make demo uses it).
+# Fast preset: about 40 s for all three stages on a laptop CPU (make demo uses it).
 stage1:
-  steps: 150
-  checkpoint_every: 50
+  views_per_step: 4
 stage2:
-  steps: 60
   tet_res: 24
-  checkpoint_every: 30

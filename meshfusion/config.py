@@ -35,7 +35,7 @@ CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 class Stage1Config:
     """Stage 1: a coarse NeRF trained by score distillation (DreamFusion, Poole et al. 2022)."""
 
-    steps: int = 600
+    steps: int = 150
     """Optimisation steps (SDS updates)."""
     resolution: int = 32
     """Render resolution in pixels (square); renders are resized to the prior's resolution."""
@@ -47,8 +47,8 @@ class Stage1Config:
     """Fraction of the steps after which the grid grows from grid_res_start to grid_res."""
     n_samples: int = 48
     """Samples per ray."""
-    views_per_step: int = 4
-    """Random cameras (renders) per SDS step."""
+    views_per_step: int = 8
+    """Random cameras (renders) per SDS step; the SDS gradient is their mean."""
     lr: float = 0.05
     """Adam learning rate of the voxel grids (decays to lr_final_ratio · lr)."""
     lr_final_ratio: float = 0.2
@@ -87,7 +87,7 @@ class Stage1Config:
     """Radius of the initial density blob, world units."""
     inject_nan_at: int = -1
     """Test hook of the stability suite: poison the density with NaN after this step (-1: never)."""
-    checkpoint_every: int = 100
+    checkpoint_every: int = 50
     """Checkpoint every N steps (and at the end)."""
 
 
@@ -95,7 +95,7 @@ class Stage1Config:
 class Stage2Config:
     """Stage 2: a deformable tetrahedral surface (DMTet) refined through a soft rasterizer (Magic3D)."""
 
-    steps: int = 300
+    steps: int = 60
     """Optimisation steps (SDS updates of the SDF, vertex offsets and colour field)."""
     resolution: int = 64
     """Soft-rasterizer resolution in pixels (renders are resized to the prior's resolution)."""
@@ -139,7 +139,7 @@ class Stage2Config:
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_mask: float = 0.0
     """Weight of a mask loss that keeps the silhouette near stage 1's (0: off)."""
-    checkpoint_every: int = 100
+    checkpoint_every: int = 30
     """Checkpoint every N steps (and at the end)."""
 
 

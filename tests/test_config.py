@@ -50,9 +50,13 @@ def test_presets():
     fast, quality = load_config("fast", None, []), load_config("quality", None, [])
     default = RunConfig()
     fast_yaml = yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())
-    assert (fast.stage1.steps, fast.stage2.steps) == (fast_yaml["stage1"]["steps"], fast_yaml["stage2"]["steps"])
-    assert fast.stage1.steps < default.stage1.steps and fast.stage2.steps < default.stage2.steps
-    assert quality.stage1.steps > default.stage1.steps and quality.stage2.steps > default.stage2.steps
+    assert (fast.stage1.views_per_step, fast.stage2.tet_res) == (fast_yaml["stage1"]["views_per_step"], fast_yaml["stage2"]["tet_res"])
+
+    def work(c):  # renders per stage, and tets
+        return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)
+
+    assert all(f < d for f, d in zip(work(fast), work(default)) if f != d) and work(fast) != work(default)
+    assert all(q > d for q, d in zip(work(quality), work(default))), "quality costs more than default in every stage"
     for path in CONFIGS_DIR.glob("*.yaml"):
         assert len(path.read_text().splitlines()) < 40, f"{path.name} should be a short override file"
         config_from_dict(yaml.safe_load(path.read_text()) or {}, str(path))  # every preset validates
@@ -64,7 +68,7 @@ def test_layering_order(tmp_path):
     cfg = load_config("fast", f, ["stage1.lr=0.25"])
     assert cfg.stage1.steps == 77  # file beats preset
     assert cfg.stage1.lr == 0.25  # --set beats file
-    assert cfg.stage2.steps == yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())["stage2"]["steps"]  # preset beats default
+    assert cfg.stage2.tet_res == yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())["stage2"]["tet_res"]  # preset beats default
     assert cfg.seed == 4
 
 

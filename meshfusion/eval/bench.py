@@ -61,6 +61,7 @@ QUICK_CHAINS = [Chain("fast", "fast", ("1+3", "1+2+3"))]
 FULL_CHAINS = [
     Chain("fast", "fast"),
     Chain("default", "default"),
+    Chain("quality", "quality"),
     Chain("fast, 64px", "fast", ("1+3",), ("stage1.resolution=64",)),
     Chain("fast, adaptive tets", "fast", ("1+2+3",), ("stage2.tet_grid=adaptive",)),
 ]
