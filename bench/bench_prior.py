@@ -34,8 +34,7 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
     rows = []
     g = torch.Generator().manual_seed(seed)
     flat = [p for p in prompts for _ in range(n)]
-    shape_ok = colour_ok = mark_ok = 0
-    plain = plain_colour_ok = 0
+    shape_ok = colour_ok = mark_ok = plain_colour_ok = 0
     per_prompt: dict[str, list[int]] = {}
     for i in range(0, len(flat), chunk):
         ps = flat[i : i + chunk]
@@ -51,7 +50,6 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
             if p.mark:
                 mark_ok += int(m[k]) == COLOURS.index(p.mark) + 1
             else:
-                plain += 1
                 plain_colour_ok += ok_c
     total = len(flat)
     marked = sum(1 for p in flat if p.mark)
@@ -59,7 +57,7 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
     # One view of a marked object often shows mostly its mark, so its body colour is ambiguous even
     # on true renders (the evaluator names it right in about 90% of them): colour is also given over plain prompts.
     return {"samples": total, "shape_acc": shape_ok / total, "colour_acc": colour_ok / total,
-            "colour_acc_plain_prompts": plain_colour_ok / max(plain, 1),
+            "colour_acc_plain_prompts": plain_colour_ok / max(total - marked, 1),
             "mark_acc_single_view": mark_ok / max(marked, 1), "worst_prompts": [(k, round(a, 3)) for a, k in worst]}
 
 

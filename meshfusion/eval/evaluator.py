@@ -200,11 +200,12 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
                 correct["shape"] += int(ls[k].argmax()) == SHAPES.index(o.shape)
                 if not tex[k]:
                     correct["coloured"] += 1
-                    correct["colour"] += int(lc[k].argmax()) == COLOURS.index(o.colour)
+                    colour_right = int(lc[k].argmax()) == COLOURS.index(o.colour)
+                    correct["colour"] += colour_right
                     correct["mark"] += int(lm[k].argmax()) == (COLOURS.index(o.mark) + 1 if o.mark else 0)
                     if not o.mark:
                         correct["plain"] += 1
-                        correct["plain_colour"] += int(lc[k].argmax()) == COLOURS.index(o.colour)
+                        correct["plain_colour"] += colour_right
     nc = max(correct["coloured"], 1)
     # A marked object seen from its front shows mostly the mark: its body colour is ambiguous in one view.
     return {"shape_acc": correct["shape"] / n, "colour_acc": correct["colour"] / nc,
