@@ -91,6 +91,11 @@ def sds_speed(res, reps=30):
     return (time.perf_counter() - t) / reps * 1000
 
 
+def sds_speeds() -> dict:
+    """ms per SDS call at batch 1 with CFG (a UNet batch of 2), renders of 32² and 64² (resized to the prior's 32²)."""
+    return {"sds_ms_batch1_cfg": {str(r): round(sds_speed(r), 2) for r in (32, 64)}}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=16)
@@ -100,8 +105,12 @@ def main():
     ap.add_argument("--weights", type=Path, default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--update-card", action="store_true")
+    ap.add_argument("--sds-only", action="store_true", help="only time the SDS call (a few seconds)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.sds_only:
+        print(json.dumps({"threads": args.threads, **sds_speeds()}, indent=2))
+        return
     model = load_toy_model(args.weights)
     evaluator = load_evaluator()
     t0 = time.time()
@@ -109,7 +118,7 @@ def main():
         "training_prompts": sample_accuracy(model, evaluator, training_prompts(), args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
         "view_word": view_word_effect(model, guidance=args.guidance),
-        "sds_ms_batch1_cfg": {"32": round(sds_speed(32), 2), "64": round(sds_speed(64), 2)},
+        **sds_speeds(),
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,
         "bench_seconds": round(time.time() - t0, 1),
     }
