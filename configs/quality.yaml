@@ -1,6 +1,7 @@
-# Quality preset: 16 cameras per stage-1 step and a finer tet grid; a few minutes on a CPU.
+# Quality preset: 1000 stage-1 steps and a finer, longer stage 2; a few minutes on a CPU.
 stage1:
-  views_per_step: 16
+  steps: 1000
+  checkpoint_every: 100
 stage2:
   steps: 120
   views_per_step: 8

@@ -6,6 +6,10 @@ view-dependent prompt of each camera, and adds the regularisers (opacity sparsit
 DreamFusion's orientation loss, density TV). The grid grows coarse-to-fine (17³ → 33³ vertices), the
 t-range anneals downwards, the learning rate decays exponentially. A NaN/inf loss or parameter
 restores the last good state, halves the learning rate, and is logged.
+
+At the end, pockets of low density that the object encloses (fog no camera sees) are filled at the
+extraction level before the field is saved and meshed, so neither the coarse mesh nor stage 2's
+SDF gets an inner shell; the number of vertices filled is in stats.json.
 """
 
 from __future__ import annotations
@@ -157,11 +161,13 @@ class CoarseNeRFStage:
         import trimesh
 
         from meshfusion.fields.artifact import FIELD_FILE, save_field
-        from meshfusion.fields.extract import extract_mesh
+        from meshfusion.fields.extract import extract_mesh, extraction_level
         from meshfusion.render.preview import save_stage_mesh
 
         self.field.update_occupancy()
-        coarse = extract_mesh(self.field, n_samples=self.cfg.n_samples)
+        level = extraction_level(self.field, n_samples=self.cfg.n_samples)
+        cavity_vertices = self.field.fill_cavities_(level)  # hidden inner fog would become inner shells
+        coarse = extract_mesh(self.field, level=level, n_samples=self.cfg.n_samples)
         if len(coarse.faces) == 0:
             raise RuntimeError("stage 1 collapsed to an empty scene (no surface above the density threshold); try another --seed, or a lower guidance scale")
         colors = (np.clip(coarse.colours, 0, 1) * 255).round().astype(np.uint8)
@@ -173,6 +179,7 @@ class CoarseNeRFStage:
             "samples_skipped_mean": float(np.mean(self.skipped)) if self.skipped else 0.0,
             "level": coarse.level,
             "level_rule": "silhouette: the density level whose marching-cubes silhouette best matches the rendered alpha masks",
+            "cavity_vertices_filled": cavity_vertices,
             "faces": int(len(mesh.faces)),
             "vertices": int(len(mesh.vertices)),
             "nan_recoveries": self.nan_recoveries,

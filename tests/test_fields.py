@@ -50,6 +50,32 @@ def test_albedo_set_and_read_back():
     assert torch.allclose(a, colour(x), atol=5e-3)  # sigmoid of interpolated logits ≈ the linear colour
 
 
+def test_fill_cavities_closes_a_hidden_pocket_but_keeps_a_torus_hole():
+    level = 1.0
+    # A hollow ball: dense shell 0.3 < r < 0.6, a pocket of low density inside it.
+    shell = empty_field(33)
+    shell.set_density_(lambda x: torch.where((x.norm(dim=-1) > 0.3) & (x.norm(dim=-1) < 0.6), 10.0, 0.01))
+    outside_before = shell.density_at(torch.tensor([[0.9, 0.0, 0.0]]))
+    filled = shell.fill_cavities_(level)
+    assert filled > 0
+    assert shell.density_at(torch.zeros(1, 3)).item() >= level  # the pocket is solid now
+    assert torch.equal(shell.density_at(torch.tensor([[0.9, 0.0, 0.0]])), outside_before)  # outside untouched
+    mesh = extract_mesh(shell, level=level)
+    assert _components(mesh) == 1  # no inner shell left
+    # A torus (axis z): its hole reaches the box's border, so it is not a cavity.
+    torus = empty_field(33)
+    ring = lambda x: torch.sqrt((torch.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2) - 0.45) ** 2 + x[..., 2] ** 2)  # noqa: E731
+    torus.set_density_(lambda x: torch.where(ring(x) < 0.2, 10.0, 0.01))
+    assert torus.fill_cavities_(level) == 0
+    assert torus.density_at(torch.zeros(1, 3)).item() < level
+
+
+def _components(mesh) -> int:
+    import trimesh
+
+    return len(trimesh.Trimesh(mesh.vertices, mesh.faces, process=True).split(only_watertight=False))
+
+
 def test_density_blob_initialisation_is_centred_and_decreasing():
     field = VoxelField(VoxelFieldConfig(resolution=17, blob_density=5.0, blob_radius=0.5))
     r = torch.linspace(0.0, 0.75, 7)

@@ -204,6 +204,26 @@ class VoxelField(torch.nn.Module):
         self.update_occupancy()
 
     @torch.no_grad()
+    def fill_cavities_(self, level: float) -> int:
+        """Raise σ to ``level`` at the vertices below it that are enclosed by vertices at or above it.
+
+        Such pockets are hidden from every camera, so SDS never shapes them: fog that the
+        optimisation left inside an object. Marching cubes would mesh each one as an inner
+        shell. A hole that reaches the box's border, such as a torus's, is not enclosed and stays
+        (6-connected flood fill from the border, scipy.ndimage.binary_fill_holes). Returns the
+        number of vertices raised.
+        """
+        from scipy.ndimage import binary_fill_holes  # lazy: scipy is slow to import
+
+        solid = (self.density_grid() >= level).cpu().numpy()  # [R, R, R]
+        pockets = torch.from_numpy(binary_fill_holes(solid) & ~solid).to(self.density.device)
+        if bool(pockets.any()):
+            raw = _inverse_activation(torch.tensor(level, device=self.density.device), self.config.density_activation)
+            self.density[0, 0][pockets] = raw - self.config.density_shift + 1e-3
+            self.update_occupancy()
+        return int(pockets.sum())
+
+    @torch.no_grad()
     def set_albedo_(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> None:
         """Set the albedo grid so that albedo equals fn(x) (in (0, 1)) at every vertex."""
         a = fn(self.vertex_positions()).to(self.albedo).clamp(1e-4, 1 - 1e-4)  # [R, R, R, 3]
