@@ -1,7 +1,6 @@
-# Quality preset: 1000 stage-1 steps and a finer, longer stage 2; a few minutes on a CPU.
+# Quality preset: 16 cameras per stage-1 step and a finer tet grid; a few minutes on a CPU.
 stage1:
-  steps: 1000
-  checkpoint_every: 100
+  views_per_step: 16
 stage2:
   steps: 120
   views_per_step: 8

@@ -35,7 +35,7 @@ CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 class Stage1Config:
     """Stage 1: a coarse NeRF trained by score distillation (DreamFusion, Poole et al. 2022)."""
 
-    steps: int = 600
+    steps: int = 150
     """Optimisation steps (SDS updates)."""
     resolution: int = 32
     """Render resolution in pixels (square); renders are resized to the prior's resolution."""
@@ -47,7 +47,7 @@ class Stage1Config:
     """Fraction of the steps after which the grid grows from grid_res_start to grid_res."""
     n_samples: int = 48
     """Samples per ray."""
-    views_per_step: int = 4
+    views_per_step: int = 8
     """Random cameras (renders) per SDS step; the SDS gradient is their mean."""
     lr: float = 0.05
     """Adam learning rate of the voxel grids (decays to lr_final_ratio · lr)."""
@@ -81,13 +81,13 @@ class Stage1Config:
     """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
     lambda_tv: float = 0.02
     """Weight of the total variation of the density grid."""
-    blob_density: float = 2.0
-    """Strength of the initial centred density blob (DreamFusion appendix A.2): raw density += blob_density · (1 − ‖x‖ / blob_radius). A dense blob (5) makes opaque rays that SDS cannot thin, so a torus's hole never opens; 2 lets it open given enough steps."""
+    blob_density: float = 5.0
+    """Strength of the initial centred density blob (DreamFusion appendix A.2): raw density += blob_density · (1 − ‖x‖ / blob_radius). With 5 the blob is opaque and SDS cannot thin it, so a torus's hole never opens; 2 with 600 steps opens it (genus 1), but then white objects fail (docs/stage1_experiments.md)."""
     blob_radius: float = 0.5
     """Radius of the initial density blob, world units."""
     inject_nan_at: int = -1
     """Test hook of the stability suite: poison the density with NaN after this step (-1: never)."""
-    checkpoint_every: int = 100
+    checkpoint_every: int = 50
     """Checkpoint every N steps (and at the end)."""
 
 

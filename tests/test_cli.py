@@ -297,7 +297,7 @@ def test_preset_fast_is_applied_and_recorded(in_process, tmp_path):
     cfg = json.loads((tmp_path / "r" / "run.json").read_text())["config"]
     assert cfg["stage1"]["steps"] == 3  # --set wins over the preset
     assert cfg["stage2"]["tet_res"] == fast["stage2"]["tet_res"] != RunConfig().stage2.tet_res  # from fast.yaml
-    assert cfg["stage1"]["checkpoint_every"] == fast["stage1"]["checkpoint_every"] != RunConfig().stage1.checkpoint_every
+    assert cfg["stage1"]["views_per_step"] == fast["stage1"]["views_per_step"] != RunConfig().stage1.views_per_step
 
 
 # --- info, resume, internal failure, help -------------------------------------------------------
