@@ -73,6 +73,8 @@ class Stage1Config:
     """Probability that a step renders unshaded albedo (else shaded, see textureless_probability)."""
     textureless_probability: float = 0.0
     """Probability of a textureless (white, shaded) render (DreamFusion §3.2; the toy prior never saw white versions of coloured prompts)."""
+    background_max: float = 1.0
+    """Brightest grey of the random backgrounds, drawn from U[0.25, background_max] (toyworld.md's range is 1.0). Darker backgrounds help white objects start from a light blob (docs/stage1_experiments.md)."""
     lambda_opacity: float = 0.3
     """Weight of the opacity sparsity loss."""
     lambda_entropy: float = 0.3
@@ -371,6 +373,8 @@ def validate_config(cfg: RunConfig, where: str = "config") -> None:
             raise UserError(f"{where}: {key} must be positive, got {value}")
     if not 0.0 <= cfg.stage1.t_min < cfg.stage1.t_max <= 1.0:
         raise UserError(f"{where}: need 0 <= stage1.t_min < stage1.t_max <= 1, got {cfg.stage1.t_min}, {cfg.stage1.t_max}")
+    if not 0.25 <= cfg.stage1.background_max <= 1.0:
+        raise UserError(f"{where}: stage1.background_max must be in [0.25, 1], got {cfg.stage1.background_max}")
     if cfg.stage3.max_faces is not None and cfg.stage3.max_faces < 4:
         raise UserError(f"{where}: stage3.max_faces must be at least 4 (or null), got {cfg.stage3.max_faces}")
     dev = cfg.device

@@ -92,7 +92,7 @@ class CoarseNeRFStage:
             g["lr"] = self._lr(step)
         cams = sample_cameras(cfg.views_per_step, gen)
         lights = light_directions(cams, gen)
-        background = 0.25 + 0.75 * torch.rand(cfg.views_per_step, generator=gen)
+        background = 0.25 + (cfg.background_max - 0.25) * torch.rand(cfg.views_per_step, generator=gen)
         shading = self._shading(gen)
         out = render(self.field, cams, cfg.resolution, n_samples=cfg.n_samples, generator=gen, shading=shading,
                      light_dirs=lights, background=background, with_normals=cfg.lambda_orientation > 0)

@@ -61,6 +61,7 @@ BAD_RUN_ARGS = [
     (["a red cube", "--set", "stage1..steps=3"], "malformed --set"),
     (["a red cube", "--set", "stage1.steps=many"], "stage1.steps must be int"),
     (["a red cube", "--set", "stage1.steps=0"], "at least 1"),
+    (["a red cube", "--set", "stage1.background_max=1.5"], "background_max must be in"),
     (["a red cube", "--set", "stage1.view_prompts=3"], "must be bool"),
     (["a red cube", "--set", "stage2.tet_grid=spiky"], "'regular' | 'adaptive'"),
     (["a red cube", "--set", "stage1=3"], "is a section"),
