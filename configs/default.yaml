@@ -1,8 +1,9 @@
 # The default run. Every key is optional: a missing key keeps the dataclass default in
 # meshfusion/config.py, where each option is documented. Presets (fast.yaml, quality.yaml)
 # are short overrides applied on top of this file.
-# Stage 1 averages the SDS gradient over 8 cameras per step: with the shipped prior, more views per
-# step beat more steps (600 steps of 4 views drifted further from the true shape than 150 did).
+# Stage 1: 150 SDS steps averaging 8 cameras each, from the dense blob. 600 steps of 4 cameras did
+# better on 6 prompts (docs/stage1_experiments.md) but worse on the white cylinder (0.071 against
+# 0.056), in twice the time, so they are not the default.
 seed: 0
 device: cpu
 prior: toy
