@@ -3,7 +3,7 @@
 # are short overrides applied on top of this file.
 # Stage 1: 150 SDS steps averaging 8 cameras each, from the dense blob. 600 steps of 4 cameras did
 # better on 6 prompts (docs/stage1_experiments.md) but worse on the white cylinder (0.071 against
-# 0.056), in twice the time, so they are not the default.
+# 0.056) and took about 1.5× as long (about 90 s against 58 s), so they are not the default.
 seed: 0
 device: cpu
 prior: toy
