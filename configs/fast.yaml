@@ -1,5 +1,10 @@
 # Fast preset: about 40 s for all three stages on a laptop CPU (make demo uses it).
+# Stage 1: 150 steps of 4 cameras from the dense blob (5), which converges in few steps but keeps a
+# torus's hole closed.
 stage1:
-  views_per_step: 4
+  steps: 150
+  blob_density: 5.0
+  dark_background_fraction: 0.0
+  checkpoint_every: 50
 stage2:
   tet_res: 24

@@ -1,6 +1,6 @@
-# Quality preset: 16 cameras per stage-1 step and a finer tet grid; a few minutes on a CPU.
+# Quality preset: 8 cameras per stage-1 step and a finer tet grid; several minutes on a CPU.
 stage1:
-  views_per_step: 16
+  views_per_step: 8
 stage2:
   steps: 120
   views_per_step: 8

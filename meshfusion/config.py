@@ -35,7 +35,7 @@ CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 class Stage1Config:
     """Stage 1: a coarse NeRF trained by score distillation (DreamFusion, Poole et al. 2022)."""
 
-    steps: int = 150
+    steps: int = 600
     """Optimisation steps (SDS updates)."""
     resolution: int = 32
     """Render resolution in pixels (square); renders are resized to the prior's resolution."""
@@ -47,7 +47,7 @@ class Stage1Config:
     """Fraction of the steps after which the grid grows from grid_res_start to grid_res."""
     n_samples: int = 48
     """Samples per ray."""
-    views_per_step: int = 8
+    views_per_step: int = 4
     """Random cameras (renders) per SDS step; the SDS gradient is their mean."""
     lr: float = 0.05
     """Adam learning rate of the voxel grids (decays to lr_final_ratio · lr)."""
@@ -75,6 +75,8 @@ class Stage1Config:
     """Probability of a textureless (white, shaded) render (DreamFusion §3.2; the toy prior never saw white versions of coloured prompts)."""
     background_max: float = 1.0
     """Brightest grey of the random backgrounds, drawn from U[0.25, background_max] (toyworld.md's range is 1.0). Darker backgrounds help white objects start from a light blob (docs/stage1_experiments.md)."""
+    dark_background_fraction: float = 0.3
+    """For this fraction of the steps from the start, backgrounds are capped at 0.4 grey, so a white object stands out from them while its shape forms; later steps use the full range."""
     lambda_opacity: float = 0.3
     """Weight of the opacity sparsity loss."""
     lambda_entropy: float = 0.3
@@ -83,13 +85,13 @@ class Stage1Config:
     """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
     lambda_tv: float = 0.02
     """Weight of the total variation of the density grid."""
-    blob_density: float = 5.0
-    """Strength of the initial centred density blob (DreamFusion appendix A.2): raw density += blob_density · (1 − ‖x‖ / blob_radius). With 5 the blob is opaque and SDS cannot thin it, so a torus's hole never opens; 2 with 600 steps opens it (genus 1), but then white objects fail (docs/stage1_experiments.md)."""
+    blob_density: float = 2.0
+    """Strength of the initial centred density blob (DreamFusion appendix A.2): raw density += blob_density · (1 − ‖x‖ / blob_radius). With 5 the blob is opaque and SDS cannot thin it, so a torus's hole never opens; 2 with 600 steps opens it (genus 1), and dark early backgrounds (dark_background_fraction) keep white objects from failing (docs/stage1_experiments.md)."""
     blob_radius: float = 0.5
     """Radius of the initial density blob, world units."""
     inject_nan_at: int = -1
     """Test hook of the stability suite: poison the density with NaN after this step (-1: never)."""
-    checkpoint_every: int = 50
+    checkpoint_every: int = 100
     """Checkpoint every N steps (and at the end)."""
 
 
@@ -137,6 +139,8 @@ class Stage2Config:
     """Weight of the normal consistency loss between adjacent faces."""
     lambda_laplacian: float = 0.5
     """Weight of the uniform Laplacian smoothing loss on the surface vertices."""
+    grad_smoothing: int = 10
+    """Diffuse the SDS gradient of the SDF and the vertex offsets over this many steps of the tet grid's edges before each Adam step (0: off; see geometry.tetgrid.smooth_on_edges)."""
     lambda_sdf_sign: float = 0.01
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_mask: float = 0.0
@@ -373,8 +377,12 @@ def validate_config(cfg: RunConfig, where: str = "config") -> None:
             raise UserError(f"{where}: {key} must be positive, got {value}")
     if not 0.0 <= cfg.stage1.t_min < cfg.stage1.t_max <= 1.0:
         raise UserError(f"{where}: need 0 <= stage1.t_min < stage1.t_max <= 1, got {cfg.stage1.t_min}, {cfg.stage1.t_max}")
+    if not 0.0 <= cfg.stage1.dark_background_fraction <= 1.0:
+        raise UserError(f"{where}: stage1.dark_background_fraction must be in [0, 1], got {cfg.stage1.dark_background_fraction}")
     if not 0.25 <= cfg.stage1.background_max <= 1.0:
         raise UserError(f"{where}: stage1.background_max must be in [0.25, 1], got {cfg.stage1.background_max}")
+    if cfg.stage2.grad_smoothing < 0:
+        raise UserError(f"{where}: stage2.grad_smoothing must be 0 or more, got {cfg.stage2.grad_smoothing}")
     if cfg.stage3.max_faces is not None and cfg.stage3.max_faces < 4:
         raise UserError(f"{where}: stage3.max_faces must be at least 4 (or null), got {cfg.stage3.max_faces}")
     dev = cfg.device

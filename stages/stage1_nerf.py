@@ -21,6 +21,7 @@ import torch
 from meshfusion.runner import StageContext
 
 NAME = "stage1"
+DARK_BACKGROUND_MAX = 0.4  # brightest background grey while stage1.dark_background_fraction holds
 INPUTS: tuple[int, ...] = ()
 
 
@@ -62,6 +63,11 @@ class CoarseNeRFStage:
         hi = self.cfg.t_max + (self.cfg.t_max_final - self.cfg.t_max) * frac
         return self.cfg.t_min, max(hi, self.cfg.t_min + 0.01)
 
+    def _background_max(self, step: int) -> float:
+        if step < self.cfg.dark_background_fraction * self.total_steps:
+            return min(DARK_BACKGROUND_MAX, self.cfg.background_max)
+        return self.cfg.background_max
+
     def _shading(self, gen: torch.Generator) -> str:
         u = float(torch.rand(1, generator=gen))
         if u < self.cfg.albedo_probability:
@@ -92,7 +98,7 @@ class CoarseNeRFStage:
             g["lr"] = self._lr(step)
         cams = sample_cameras(cfg.views_per_step, gen)
         lights = light_directions(cams, gen)
-        background = 0.25 + (cfg.background_max - 0.25) * torch.rand(cfg.views_per_step, generator=gen)
+        background = 0.25 + (self._background_max(step) - 0.25) * torch.rand(cfg.views_per_step, generator=gen)
         shading = self._shading(gen)
         out = render(self.field, cams, cfg.resolution, n_samples=cfg.n_samples, generator=gen, shading=shading,
                      light_dirs=lights, background=background, with_normals=cfg.lambda_orientation > 0)

@@ -132,6 +132,12 @@ class DMTetStage:
         loss = sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"] + cfg.lambda_sdf_sign * reg["sdf_sign"]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
+        if cfg.grad_smoothing > 0:
+            from meshfusion.geometry.tetgrid import smooth_on_edges
+
+            for p in (self.sdf, self.deform):
+                if p.grad is not None:
+                    p.grad = smooth_on_edges(p.grad, self.edges, cfg.grad_smoothing)
         self.opt.step()
         return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "faces": float(faces.shape[0]),
                 "normal": float(reg["normal"].detach())}

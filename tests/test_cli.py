@@ -62,6 +62,8 @@ BAD_RUN_ARGS = [
     (["a red cube", "--set", "stage1.steps=many"], "stage1.steps must be int"),
     (["a red cube", "--set", "stage1.steps=0"], "at least 1"),
     (["a red cube", "--set", "stage1.background_max=1.5"], "background_max must be in"),
+    (["a red cube", "--set", "stage1.dark_background_fraction=2"], "dark_background_fraction must be in"),
+    (["a red cube", "--set", "stage2.grad_smoothing=-1"], "grad_smoothing must be 0 or more"),
     (["a red cube", "--set", "stage1.view_prompts=3"], "must be bool"),
     (["a red cube", "--set", "stage2.tet_grid=spiky"], "'regular' | 'adaptive'"),
     (["a red cube", "--set", "stage1=3"], "is a section"),
@@ -298,7 +300,7 @@ def test_preset_fast_is_applied_and_recorded(in_process, tmp_path):
     cfg = json.loads((tmp_path / "r" / "run.json").read_text())["config"]
     assert cfg["stage1"]["steps"] == 3  # --set wins over the preset
     assert cfg["stage2"]["tet_res"] == fast["stage2"]["tet_res"] != RunConfig().stage2.tet_res  # from fast.yaml
-    assert cfg["stage1"]["views_per_step"] == fast["stage1"]["views_per_step"] != RunConfig().stage1.views_per_step
+    assert cfg["stage1"]["blob_density"] == fast["stage1"]["blob_density"] != RunConfig().stage1.blob_density
 
 
 # --- info, resume, internal failure, help -------------------------------------------------------

@@ -50,7 +50,7 @@ def test_presets():
     fast, quality = load_config("fast", None, []), load_config("quality", None, [])
     default = RunConfig()
     fast_yaml = yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())
-    assert (fast.stage1.views_per_step, fast.stage2.tet_res) == (fast_yaml["stage1"]["views_per_step"], fast_yaml["stage2"]["tet_res"])
+    assert (fast.stage1.steps, fast.stage2.tet_res) == (fast_yaml["stage1"]["steps"], fast_yaml["stage2"]["tet_res"])
 
     def work(c):  # renders per stage, and tets
         return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)

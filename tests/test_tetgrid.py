@@ -15,6 +15,7 @@ from meshfusion.geometry.tetgrid import (
     bounded_deformation,
     edges_from_tets,
     regular_tet_grid,
+    smooth_on_edges,
     tetgrid_from_tensors,
     tetgrid_to_tensors,
     _import_pytetwild,
@@ -71,6 +72,23 @@ def test_bounded_deformation_stays_within_fraction():
     assert off.shape == raw.shape
     assert off.abs().max() <= 0.5 * float(g.local_size.max()) + 1e-6
     assert off.abs().max() > 0.49 * float(g.local_size.max())
+
+
+def test_smooth_on_edges_known_answers():
+    chain = torch.tensor([[0, 1], [1, 2]])  # 0 - 1 - 2
+    alternating = torch.tensor([[1.0], [-1.0], [1.0]])
+    # every neighbour mean is the opposite value, so one step at weight 1 cancels it exactly
+    assert torch.allclose(smooth_on_edges(alternating, chain, 1), torch.zeros(3, 1))
+    ramp = torch.tensor([[0.0, 5.0], [1.0, 5.0], [2.0, 5.0]])
+    out = smooth_on_edges(ramp, chain, 1)
+    assert torch.allclose(out, torch.tensor([[0.5, 5.0], [1.0, 5.0], [1.5, 5.0]]))  # constants kept, ends pulled in
+    assert smooth_on_edges(ramp, chain, 0) is ramp
+    g = regular_tet_grid(3)
+    edges = torch.from_numpy(g.edges)
+    noise = torch.randn(g.num_vertices, 3, generator=torch.Generator().manual_seed(0))
+    smooth = smooth_on_edges(noise, edges, 5)
+    rough = lambda x: float(((x[edges[:, 0]] - x[edges[:, 1]]) ** 2).mean())  # noqa: E731
+    assert rough(smooth) < 0.2 * rough(noise)
 
 
 def test_checkpoint_round_trip(tmp_path):

@@ -174,6 +174,31 @@ def bounded_deformation(raw_offsets, local_size, max_fraction: float = 0.5):
     return max_fraction * local_size[:, None] * torch.tanh(raw_offsets)  # [V, 3]
 
 
+def smooth_on_edges(values, edges, iterations: int, weight: float = 1.0):
+    """Diffuse per-vertex ``values`` [V, C] over the grid's ``edges`` [E, 2] (torch; no autograd needed).
+
+    Each iteration replaces a vertex's value by ``(x + weight · mean of its neighbours) / (1 + weight)``:
+    a few Jacobi steps towards ``(I + weight · L)⁻¹ x``, the preconditioner of "Large Steps in Inverse
+    Rendering" (Nicolet et al. 2021). Applied to the SDS gradient of DMTet's per-vertex SDF and
+    offsets, it removes the vertex-scale noise that Adam's per-entry steps otherwise carve into the
+    surface, and keeps the gradient's smooth part. A constant field is left unchanged.
+    """
+    import torch
+
+    if iterations <= 0:
+        return values
+    src, dst = edges[:, 0], edges[:, 1]
+    n = values.shape[0]
+    degree = torch.zeros(n, dtype=values.dtype, device=values.device)
+    degree.index_add_(0, src, torch.ones_like(src, dtype=values.dtype)).index_add_(0, dst, torch.ones_like(dst, dtype=values.dtype))
+    degree = degree.clamp_min(1).unsqueeze(-1)  # [V, 1]
+    x = values.reshape(n, -1)
+    for _ in range(iterations):
+        total = torch.zeros_like(x).index_add_(0, src, x[dst]).index_add_(0, dst, x[src])  # [V, C]
+        x = (x + weight * total / degree) / (1 + weight)
+    return x.reshape(values.shape)
+
+
 # ----------------------------------------------------------------------------------------------
 # Adaptive grid (pytetwild / fTetWild)
 # ----------------------------------------------------------------------------------------------
