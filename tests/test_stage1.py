@@ -54,3 +54,17 @@ def test_stage1_is_deterministic(tmp_path, prior_env):
     tb, _ = load_checkpoint(tmp_path / "b/stage1/field.safetensors")
     for k in ta:
         torch.testing.assert_close(ta[k], tb[k], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("fraction, cap, expected", [
+    (0.3, 1.0, [0.4] * 3 + [1.0] * 7),  # dark for the first 30% of 10 steps, then the full range
+    (0.0, 1.0, [1.0] * 10),
+    (0.5, 0.3, [0.3] * 10),  # a lower background_max is never raised
+])
+def test_dark_backgrounds_only_while_the_shape_forms(fraction, cap, expected):
+    from meshfusion.config import Stage1Config
+    from stages.stage1_nerf import CoarseNeRFStage
+
+    stage = object.__new__(CoarseNeRFStage)  # only the schedule is under test: no field, no prior
+    stage.cfg, stage.total_steps = Stage1Config(dark_background_fraction=fraction, background_max=cap), 10
+    assert [stage._background_max(step) for step in range(10)] == pytest.approx(expected)
