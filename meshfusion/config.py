@@ -89,6 +89,8 @@ class Stage1Config:
     """Strength of the initial centred density blob (DreamFusion appendix A.2): raw density += blob_density · (1 − ‖x‖ / blob_radius). With 5 the blob is opaque and SDS cannot thin it, so a torus's hole never opens; 2 with 600 steps opens it (genus 1), and dark early backgrounds (dark_background_fraction) keep white objects from failing (docs/stage1_experiments.md)."""
     blob_radius: float = 0.5
     """Radius of the initial density blob, world units."""
+    close_tunnels: int = 2
+    """Before meshing, fill tunnels and slits narrower than about twice this many voxels (a morphological closing of the solid; 0: off). A torus's hole is wider and stays."""
     inject_nan_at: int = -1
     """Test hook of the stability suite: poison the density with NaN after this step (-1: never)."""
     checkpoint_every: int = 100
@@ -381,6 +383,8 @@ def validate_config(cfg: RunConfig, where: str = "config") -> None:
         raise UserError(f"{where}: stage1.dark_background_fraction must be in [0, 1], got {cfg.stage1.dark_background_fraction}")
     if not 0.25 <= cfg.stage1.background_max <= 1.0:
         raise UserError(f"{where}: stage1.background_max must be in [0.25, 1], got {cfg.stage1.background_max}")
+    if cfg.stage1.close_tunnels < 0:
+        raise UserError(f"{where}: stage1.close_tunnels must be 0 or more, got {cfg.stage1.close_tunnels}")
     if cfg.stage2.grad_smoothing < 0:
         raise UserError(f"{where}: stage2.grad_smoothing must be 0 or more, got {cfg.stage2.grad_smoothing}")
     if cfg.stage3.max_faces is not None and cfg.stage3.max_faces < 4:

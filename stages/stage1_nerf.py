@@ -172,6 +172,7 @@ class CoarseNeRFStage:
 
         self.field.update_occupancy()
         level = extraction_level(self.field, n_samples=self.cfg.n_samples)
+        tunnel_vertices = self.field.close_tunnels_(level, self.cfg.close_tunnels)  # narrow tunnels would become handles
         cavity_vertices = self.field.fill_cavities_(level)  # hidden inner fog would become inner shells
         coarse = extract_mesh(self.field, level=level, n_samples=self.cfg.n_samples)
         if len(coarse.faces) == 0:
@@ -186,6 +187,7 @@ class CoarseNeRFStage:
             "level": coarse.level,
             "level_rule": "silhouette: the density level whose marching-cubes silhouette best matches the rendered alpha masks",
             "cavity_vertices_filled": cavity_vertices,
+            "tunnel_vertices_closed": tunnel_vertices,
             "faces": int(len(mesh.faces)),
             "vertices": int(len(mesh.vertices)),
             "nan_recoveries": self.nan_recoveries,

@@ -70,6 +70,35 @@ def test_fill_cavities_closes_a_hidden_pocket_but_keeps_a_torus_hole():
     assert torus.density_at(torch.zeros(1, 3)).item() < level
 
 
+def _genus(mesh) -> int:
+    import trimesh
+
+    m = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
+    assert len(m.split(only_watertight=False)) == 1
+    return (2 - m.euler_number) // 2
+
+
+def test_close_tunnels_fills_a_narrow_tunnel_but_keeps_the_torus_hole():
+    level = 1.0
+    # A cube |x| < 0.4 drilled along z by a tunnel of radius 0.05 (about one voxel at 33³).
+    drilled = empty_field(33)
+    drilled.set_density_(lambda x: torch.where((x.abs().amax(-1) < 0.4) & (x[..., :2].norm(dim=-1) > 0.05), 10.0, 0.01))
+    assert _genus(extract_mesh(drilled, level=level)) == 1
+    outside_before = drilled.density_at(torch.tensor([[0.7, 0.0, 0.0]]))
+    assert drilled.close_tunnels_(level, 2) > 0
+    assert drilled.density_at(torch.zeros(1, 3)).item() >= level  # the tunnel is solid now
+    assert torch.equal(drilled.density_at(torch.tensor([[0.7, 0.0, 0.0]])), outside_before)
+    assert _genus(extract_mesh(drilled, level=level)) == 0
+    # The toy world's torus (major radius 0.35, tube 0.15, axis z): its hole is 0.4 across and stays open.
+    torus = empty_field(33)
+    ring = lambda x: torch.sqrt((torch.sqrt(x[..., 0] ** 2 + x[..., 1] ** 2) - 0.35) ** 2 + x[..., 2] ** 2)  # noqa: E731
+    torus.set_density_(lambda x: torch.where(ring(x) < 0.15, 10.0, 0.01))
+    torus.close_tunnels_(level, 2)
+    assert torus.density_at(torch.zeros(1, 3)).item() < level
+    assert _genus(extract_mesh(torus, level=level)) == 1
+    assert torus.close_tunnels_(level, 0) == 0
+
+
 def _components(mesh) -> int:
     import trimesh
 

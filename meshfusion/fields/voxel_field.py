@@ -217,11 +217,35 @@ class VoxelField(torch.nn.Module):
 
         solid = (self.density_grid() >= level).cpu().numpy()  # [R, R, R]
         pockets = torch.from_numpy(binary_fill_holes(solid) & ~solid).to(self.density.device)
-        if bool(pockets.any()):
-            raw = _inverse_activation(torch.tensor(level, device=self.density.device), self.config.density_activation)
-            self.density[0, 0][pockets] = raw - self.config.density_shift + 1e-3
-            self.update_occupancy()
+        self._raise_to_level(pockets, level)
         return int(pockets.sum())
+
+    @torch.no_grad()
+    def close_tunnels_(self, level: float, voxels: int) -> int:
+        """Raise σ to ``level`` where a morphological closing of the solid (σ ≥ level) by ``voxels`` adds it.
+
+        SDS from a light blob leaves narrow tunnels and slits through objects (a cube of genus 9).
+        Closing (dilate, then erode, 6-connected, ``voxels`` times each) fills gaps up to about
+        2 · ``voxels`` vertices across and leaves wider openings alone: a torus's hole is 0.4
+        world units across, 8.5 vertices at 33³, and stays open at 2. Returns the number of
+        vertices raised.
+        """
+        if voxels <= 0:
+            return 0
+        from scipy.ndimage import binary_closing, generate_binary_structure  # lazy: scipy is slow to import
+
+        solid = (self.density_grid() >= level).cpu().numpy()  # [R, R, R]
+        closed = binary_closing(solid, structure=generate_binary_structure(3, 1), iterations=voxels, border_value=0)
+        added = torch.from_numpy(closed & ~solid).to(self.density.device)
+        self._raise_to_level(added, level)
+        return int(added.sum())
+
+    def _raise_to_level(self, mask: torch.Tensor, level: float) -> None:
+        """Set the raw density of the vertices in ``mask`` [R, R, R] just above ``level``."""
+        if bool(mask.any()):
+            raw = _inverse_activation(torch.tensor(level, device=self.density.device), self.config.density_activation)
+            self.density[0, 0][mask] = raw - self.config.density_shift + 1e-3
+            self.update_occupancy()
 
     @torch.no_grad()
     def set_albedo_(self, fn: Callable[[torch.Tensor], torch.Tensor]) -> None:
