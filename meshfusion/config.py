@@ -142,7 +142,7 @@ class Stage2Config:
     lambda_laplacian: float = 0.5
     """Weight of the uniform Laplacian smoothing loss on the surface vertices."""
     grad_smoothing: int = 10
-    """Diffuse the SDS gradient of the SDF and the vertex offsets over this many steps of the tet grid's edges before each Adam step (0: off; see geometry.tetgrid.smooth_on_edges)."""
+    """Diffuse the gradient of the SDF and the vertex offsets (SDS and regularisers together) over this many steps of the tet grid's edges before each Adam step (0: off; see geometry.tetgrid.smooth_on_edges)."""
     lambda_sdf_sign: float = 0.01
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_mask: float = 0.0
