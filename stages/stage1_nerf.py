@@ -7,9 +7,10 @@ DreamFusion's orientation loss, density TV). The grid grows coarse-to-fine (17³
 t-range anneals downwards, the learning rate decays exponentially. A NaN/inf loss or parameter
 restores the last good state, halves the learning rate, and is logged.
 
-At the end, pockets of low density that the object encloses (fog no camera sees) are filled at the
-extraction level before the field is saved and meshed, so neither the coarse mesh nor stage 2's
-SDF gets an inner shell; the number of vertices filled is in stats.json.
+At the end, before the field is saved and meshed, tunnels narrower than about 2 · close_tunnels
+voxels are closed, and pockets of low density that the object encloses (fog no camera sees) are
+filled, both at the extraction level. So neither the coarse mesh nor stage 2's SDF gets spurious
+handles or an inner shell; the numbers of vertices raised are in stats.json.
 """
 
 from __future__ import annotations

@@ -179,9 +179,10 @@ def smooth_on_edges(values, edges, iterations: int, weight: float = 1.0):
 
     Each iteration replaces a vertex's value by ``(x + weight · mean of its neighbours) / (1 + weight)``:
     a few Jacobi steps towards ``(I + weight · L)⁻¹ x``, the preconditioner of "Large Steps in Inverse
-    Rendering" (Nicolet et al. 2021). Applied to the gradient (SDS and regularisers) of DMTet's per-vertex SDF and
-    offsets, it removes the vertex-scale noise that Adam's per-entry steps otherwise carve into the
-    surface, and keeps the gradient's smooth part. A constant field is left unchanged.
+    Rendering" (Nicolet et al. 2021). Applied to the gradient (SDS and regularisers) of DMTet's
+    per-vertex SDF and offsets, it removes the vertex-scale noise that Adam's per-entry steps
+    otherwise carve into the surface, and keeps the gradient's smooth part. A constant field is
+    left unchanged.
     """
     import torch
 
