@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from meshfusion.cameras import Cameras
 from meshfusion.errors import UserError
 from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sample_timesteps, sds_gradient
-from meshfusion.priors.toy_model import RESOLUTION, ToyDiffusionModel, camera_features, make_scheduler, prompt_tokens
+from meshfusion.priors.toy_model import RESOLUTION, ToyDiffusionModel, camera_features, make_scheduler, model_from_architecture, prompt_tokens
 from meshfusion.prompt import parse_toy_prompt, view_prompt
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
@@ -32,7 +32,7 @@ def load_toy_model(path: Path | None = None) -> ToyDiffusionModel:
         raise UserError(f"the toy prior's weights are missing ({path}); reinstall meshfusion or train them: meshfusion prior train --out DIR")
     try:
         tensors, meta = load_checkpoint(path)
-        model = ToyDiffusionModel()
+        model = model_from_architecture(meta)
         load_state_strict(model, tensors, f"toy prior {path}")
     except CheckpointError as e:
         raise UserError(f"the toy prior's weights are corrupt ({e}); reinstall meshfusion or retrain them") from e

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from meshfusion.toyworld.world import COLOURS, SHAPES, VIEWS, ToyPrompt
@@ -20,11 +21,15 @@ TEXT_DIM = 64
 CAMERA_DIM = 6
 NUM_TOKENS = 4  # slots: shape, colour, mark, view
 
+PATCH = 2  # the UNet sees 2×2 pixel patches (space-to-depth): 16×16×12 instead of 32×32×3
+
+# The architecture of the shipped prior. The first prior (card before 2026-12-13) used
+# LEGACY_UNET_CONFIG with patch 1 and the camera alone in the time embedding; both load.
 UNET_CONFIG = dict(
-    sample_size=RESOLUTION,
-    in_channels=3,
-    out_channels=3,
-    block_out_channels=(32, 64, 64),
+    sample_size=RESOLUTION // PATCH,
+    in_channels=3 * PATCH * PATCH,
+    out_channels=3 * PATCH * PATCH,
+    block_out_channels=(64, 64, 96),
     layers_per_block=1,
     down_block_types=("DownBlock2D", "DownBlock2D", "CrossAttnDownBlock2D"),
     up_block_types=("CrossAttnUpBlock2D", "UpBlock2D", "UpBlock2D"),
@@ -32,6 +37,15 @@ UNET_CONFIG = dict(
     attention_head_dim=32,
     norm_num_groups=16,
     class_embed_type="projection",
+    # the camera [6] and the prompt's four token embeddings [4 × 64], added to the time embedding
+    projection_class_embeddings_input_dim=CAMERA_DIM + NUM_TOKENS * TEXT_DIM,
+)
+
+LEGACY_UNET_CONFIG = UNET_CONFIG | dict(
+    sample_size=RESOLUTION,
+    in_channels=3,
+    out_channels=3,
+    block_out_channels=(32, 64, 64),
     projection_class_embeddings_input_dim=CAMERA_DIM,
 )
 
@@ -84,19 +98,43 @@ class ToyTextEncoder(nn.Module):
 
 
 class ToyDiffusionModel(nn.Module):
-    """Text encoder + UNet: predicts the noise ε̂(x_t, t, text, camera)."""
+    """Text encoder + UNet: predicts the noise ε̂(x_t, t, text, camera).
 
-    def __init__(self):
+    ``patch`` > 1 folds patch×patch pixels into channels before the UNet and unfolds its output
+    (pixel unshuffle/shuffle): the same 32×32 images at a quarter of the positions, about half the
+    time per training step and per SDS call. ``text_in_time_embedding`` adds the prompt's token
+    embeddings to the time embedding beside the camera, so that every ResNet block sees the colour
+    and shape, not only the cross-attention at the lowest resolution.
+    """
+
+    def __init__(self, unet_config: dict | None = None, patch: int = PATCH, text_in_time_embedding: bool = True):
         super().__init__()
         from diffusers import UNet2DConditionModel
 
+        self.unet_config = dict(UNET_CONFIG if unet_config is None else unet_config)
+        self.patch = patch
+        self.text_in_time_embedding = text_in_time_embedding
         self.text_encoder = ToyTextEncoder()
-        self.unet = UNet2DConditionModel(**UNET_CONFIG)
+        self.unet = UNet2DConditionModel(**self.unet_config)
+
+    def architecture(self) -> dict:
+        """What a weights file records so that it loads into the same network."""
+        return {"unet_config": self.unet_config, "patch": self.patch, "text_in_time_embedding": self.text_in_time_embedding}
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, tokens: torch.Tensor, camera: torch.Tensor) -> torch.Tensor:
         """x_t [B, 3, H, W] in model space ([-1, 1] images noised), t [B] int, tokens [B, 4], camera [B, 6] → ε̂ [B, 3, H, W]."""
-        text = self.text_encoder(tokens)
-        return self.unet(x_t, t, encoder_hidden_states=text, class_labels=camera).sample
+        text = self.text_encoder(tokens)  # [B, 4, D]
+        labels = torch.cat([camera, text.flatten(1)], dim=1) if self.text_in_time_embedding else camera
+        x = F.pixel_unshuffle(x_t, self.patch) if self.patch > 1 else x_t
+        eps = self.unet(x, t, encoder_hidden_states=text, class_labels=labels).sample
+        return F.pixel_shuffle(eps, self.patch) if self.patch > 1 else eps
+
+
+def model_from_architecture(meta: dict) -> ToyDiffusionModel:
+    """The network a weights file's metadata describes; files without it are the first (legacy) prior."""
+    if "patch" not in meta:
+        return ToyDiffusionModel(dict(meta.get("unet_config", LEGACY_UNET_CONFIG)), patch=1, text_in_time_embedding=False)
+    return ToyDiffusionModel(dict(meta["unet_config"]), patch=int(meta["patch"]), text_in_time_embedding=bool(meta["text_in_time_embedding"]))
 
 
 def make_scheduler():

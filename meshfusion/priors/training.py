@@ -32,11 +32,11 @@ from meshfusion.checkpoint import (
 from meshfusion.priors.toy_model import (
     RESOLUTION,
     SCHEDULER_CONFIG,
-    UNET_CONFIG,
     ToyDiffusionModel,
     camera_features,
     count_parameters,
     make_scheduler,
+    model_from_architecture,
     prompt_tokens,
 )
 
@@ -58,11 +58,11 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, step: int) -> None
             pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
 
 
-def export_weights(ema: torch.nn.Module, path: Path, card: dict) -> None:
-    """Write the EMA weights (safetensors) and the card (JSON) beside them."""
+def export_weights(ema: ToyDiffusionModel, path: Path, card: dict) -> None:
+    """Write the EMA weights (safetensors, with the architecture) and the card (JSON) beside them."""
     from meshfusion.checkpoint import atomic_write_text
 
-    save_checkpoint(path, dict(ema.state_dict()), {"kind": "meshfusion-toy-prior", "unet_config": UNET_CONFIG})
+    save_checkpoint(path, dict(ema.state_dict()), {"kind": "meshfusion-toy-prior"} | ema.architecture())
     atomic_write_text(path.with_suffix(".json"), json.dumps(card, indent=2, sort_keys=True) + "\n")
 
 
@@ -82,7 +82,9 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
     torch.manual_seed(seed)
 
     renderer = ToyRenderer(size=RESOLUTION, max_batch=BATCH)
-    model = ToyDiffusionModel().to(device)
+    found = latest_checkpoint(ckpt_dir)
+    # a run continues with the network it started with (older runs: the legacy one)
+    model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel()).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=0.0)
     alphas_cumprod = make_scheduler().alphas_cumprod.to(device)  # [1000]
@@ -90,7 +92,6 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
     gen = torch.Generator().manual_seed(seed + 2)
     step, elapsed = 0, 0.0
 
-    found = latest_checkpoint(ckpt_dir)
     if found is not None:
         path, tensors, meta = found
         load_state_strict(model, split_prefix(tensors, "model"), "prior model")
@@ -107,7 +108,7 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
         tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
         tensors |= {f"ema.{k}": v for k, v in ema.state_dict().items()}
         tensors |= opt_t | {"rng.torch": torch.get_rng_state(), "rng.train": gen.get_state(), "rng.data": data.gen.get_state()}
-        meta = {"step": step, "elapsed_s": elapsed, "optimizer": opt_meta, "data": data.state(), "seed": seed}
+        meta = {"step": step, "elapsed_s": elapsed, "optimizer": opt_meta, "data": data.state(), "seed": seed} | model.architecture()
         save_checkpoint(checkpoint_path(ckpt_dir, step), tensors, meta)
         prune_checkpoints(ckpt_dir, keep=2)
 
@@ -186,7 +187,9 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
         "ema_decay": EMA_DECAY,
         "resolution": RESOLUTION,
         "parameters": count_parameters(model),
-        "unet_config": UNET_CONFIG,
+        "unet_config": model.unet_config,
+        "patch": model.patch,
+        "text_in_time_embedding": model.text_in_time_embedding,
         "scheduler_config": SCHEDULER_CONFIG,
         "world_spec": __import__("meshfusion.toyworld.world", fromlist=["WORLD_SPEC_VERSION"]).WORLD_SPEC_VERSION,
         "threads": threads,
@@ -208,7 +211,7 @@ def export_from_checkpoint(train_dir: Path, out_path: Path) -> Path:
     if found is None:
         raise CheckpointError(f"no valid checkpoint in {train_dir}/checkpoints")
     _, tensors, meta = found
-    ema = ToyDiffusionModel()
+    ema = model_from_architecture(meta)
     load_state_strict(ema, split_prefix(tensors, "ema"), "prior EMA")
     export_weights(ema, Path(out_path), {"from_checkpoint_step": meta["step"], "wall_time_min": round(meta["elapsed_s"] / 60, 2)})
     return Path(out_path)
