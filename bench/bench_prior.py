@@ -76,8 +76,8 @@ def view_word_effect(model, n=32, steps=20, guidance=7.5):
     return {"red_pixel_share_front_view": out["front"], "red_pixel_share_back_view": out["back"]}
 
 
-def sds_speed(res, reps=30):
-    prior = ToyPrior()
+def sds_speed(res, weights=None, reps=30):
+    prior = ToyPrior(weights=weights)
     from meshfusion.cameras import sample_cameras
 
     cams = sample_cameras(1, torch.Generator().manual_seed(0))
@@ -91,9 +91,9 @@ def sds_speed(res, reps=30):
     return (time.perf_counter() - t) / reps * 1000
 
 
-def sds_speeds() -> dict:
+def sds_speeds(weights=None) -> dict:
     """ms per SDS call at batch 1 with CFG (a UNet batch of 2), renders of 32² and 64² (resized to the prior's 32²)."""
-    return {"sds_ms_batch1_cfg": {str(r): round(sds_speed(r), 2) for r in (32, 64)}}
+    return {"sds_ms_batch1_cfg": {str(r): round(sds_speed(r, weights), 2) for r in (32, 64)}}
 
 
 def main():
@@ -106,19 +106,21 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--update-card", action="store_true")
     ap.add_argument("--sds-only", action="store_true", help="only time the SDS call (a few seconds)")
+    ap.add_argument("--plain-only", action="store_true", help="training prompts without marks only (a quick check mid-training)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     if args.sds_only:
-        print(json.dumps({"threads": args.threads, **sds_speeds()}, indent=2))
+        print(json.dumps({"threads": args.threads, **sds_speeds(args.weights)}, indent=2))
         return
     model = load_toy_model(args.weights)
     evaluator = load_evaluator()
     t0 = time.time()
     res = {
-        "training_prompts": sample_accuracy(model, evaluator, training_prompts(), args.samples, args.steps, args.guidance),
+        "training_prompts": sample_accuracy(model, evaluator, [p for p in training_prompts() if not (args.plain_only and p.mark)],
+                                            args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
         "view_word": view_word_effect(model, guidance=args.guidance),
-        **sds_speeds(),
+        **sds_speeds(args.weights),
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,
         "bench_seconds": round(time.time() - t0, 1),
     }

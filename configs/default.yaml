@@ -17,4 +17,4 @@ stage2:
   steps: 60
   checkpoint_every: 30
 stage3:
-  max_error: 0.005
+  max_error: 0.01

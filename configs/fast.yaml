@@ -8,3 +8,6 @@ stage1:
   checkpoint_every: 50
 stage2:
   tet_res: 24
+# Stage 3: a 2% bound, in line with fast's coarser stage 1 (a few hundred faces per object).
+stage3:
+  max_error: 0.02

@@ -155,8 +155,11 @@ class Stage2Config:
 class Stage3Config:
     """Stage 3: clean, repair and simplify the mesh into a manifold, coloured triangle mesh."""
 
-    max_error: float = 0.005
-    """Largest allowed surface deviation of the simplified mesh, as a fraction of the bounding-box diagonal."""
+    max_error: float = 0.01
+    """Largest allowed surface deviation of the simplified mesh, as a fraction of the bounding-box diagonal.
+    1% sits below what SDS resolves with the toy prior (stage 1's Chamfer-L1 is about 3% of the
+    diagonal): on the bench's 9 default stage-1 meshes it kept 2.3× fewer faces than 0.5% at the
+    same Chamfer-L1 (±0.0003)."""
     max_faces: int | None = None
     """Upper bound on the face count after simplification (null: only max_error limits it)."""
     min_component_fraction: float = 0.02

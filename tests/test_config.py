@@ -31,7 +31,7 @@ def test_fields_the_stages_and_runner_rely_on():
     assert fields_["stage3.max_faces"][0] == (int | None)
     cfg = RunConfig()
     assert (cfg.seed, cfg.device, cfg.prior, cfg.stage2.tet_grid) == (0, "cpu", "toy", "regular")
-    assert (cfg.stage3.max_error, cfg.stage3.max_faces, cfg.stage3.min_component_fraction) == (0.005, None, 0.02)
+    assert (cfg.stage3.max_error, cfg.stage3.max_faces, cfg.stage3.min_component_fraction) == (0.01, None, 0.02)
 
 
 @pytest.mark.parametrize("cls", [RunConfig, Stage1Config, Stage2Config, Stage3Config])

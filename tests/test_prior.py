@@ -8,7 +8,7 @@ from meshfusion.cameras import Cameras, light_directions, sample_cameras
 from meshfusion.errors import UserError
 from meshfusion.priors.base import PriorInputError
 from meshfusion.priors.toy import DEFAULT_WEIGHTS, ToyPrior, load_toy_model
-from meshfusion.priors.toy_model import ToyDiffusionModel, prompt_tokens
+from meshfusion.priors.toy_model import LEGACY_UNET_CONFIG, ToyDiffusionModel, prompt_tokens
 from meshfusion.priors.training import export_weights
 from meshfusion.toyworld.world import ToyPrompt
 
@@ -67,6 +67,34 @@ def test_view_prompts_off_gives_the_plain_prompt(random_weights):
     cams = Cameras.from_lists([0, 180], [0, 0], [2.3, 2.3])
     assert prior.condition("a red cube", cams, view_prompts=False).prompts == ["a red cube", "a red cube"]
     assert prior.condition("a red cube", cams).prompts == ["a red cube, front view", "a red cube, back view"]
+
+
+def test_frozen_graph_predicts_the_same_noise_as_the_eager_network(random_weights):
+    prior = ToyPrior(weights=random_weights)
+    g = torch.Generator().manual_seed(3)
+    tokens = torch.tensor([[1, 2, 0, 1], [0, 0, 0, 0]])
+    for _ in range(2):  # the second call reuses the traced graph with new values
+        x, t, cam = torch.randn(2, 3, 32, 32, generator=g), torch.randint(0, 1000, (2,), generator=g), torch.randn(2, 6, generator=g)
+        with torch.no_grad():
+            eager = prior.model(x, t, tokens, cam)
+        assert torch.allclose(prior.predict_noise(x, t, tokens, cam), eager, atol=1e-5)
+    assert len(prior._frozen) == 1
+    x3 = torch.randn(3, 3, 32, 32, generator=g)  # another batch size gets its own graph
+    assert prior.predict_noise(x3, t[:1].repeat(3), tokens[:1].repeat(3, 1), cam[:1].repeat(3, 1)).shape == (3, 3, 32, 32)
+    assert len(prior._frozen) == 2
+
+
+def test_legacy_weights_without_architecture_load_as_the_first_network(tmp_path):
+    from meshfusion.checkpoint import save_checkpoint
+
+    legacy = ToyDiffusionModel(LEGACY_UNET_CONFIG, patch=1, text_in_time_embedding=False)
+    path = tmp_path / "legacy.safetensors"
+    save_checkpoint(path, dict(legacy.state_dict()), {"kind": "meshfusion-toy-prior", "unet_config": LEGACY_UNET_CONFIG})
+    loaded = load_toy_model(path)
+    assert (loaded.patch, loaded.text_in_time_embedding) == (1, False)
+    x, t, tok, cam = torch.randn(1, 3, 32, 32), torch.tensor([10]), torch.tensor([[1, 1, 0, 0]]), torch.zeros(1, 6)
+    with torch.no_grad():
+        assert torch.allclose(loaded(x, t, tok, cam), legacy.eval()(x, t, tok, cam), atol=1e-6)
 
 
 def test_nan_images_are_a_clear_error(random_weights):

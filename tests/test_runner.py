@@ -192,7 +192,7 @@ def test_real_stage3_cleans_the_stage1_mesh(in_process, tmp_path, monkeypatch):
     assert mesh.visual.kind == "vertex"
     np.testing.assert_allclose(mesh.visual.vertex_colors[:, :3].mean(0), [204, 25, 25], atol=2)
     report = json.loads((run / "stage3" / "quality.json").read_text())
-    assert report["max_error"] == 0.005
+    assert report["max_error"] == 0.01
 
 
 def test_clean_command(in_process, tmp_path):

@@ -46,11 +46,31 @@ class ToyPrior(Prior):
     name = "toy"
     resolution = RESOLUTION
 
-    def __init__(self, device: str = "cpu", weights: Path | None = None, use_camera: bool = True):
+    def __init__(self, device: str = "cpu", weights: Path | None = None, use_camera: bool = True, frozen_graph: bool = True):
         self.device = torch.device(device)
         self.model = load_toy_model(weights).to(self.device)
         self.alphas_cumprod = make_scheduler().alphas_cumprod.float().to(self.device)  # [1000]
         self.uses_camera = use_camera
+        # TorchScript-frozen copies of the network, one per input shape (traced on first use): the
+        # UNet is small enough that Python overhead is a third of a batch-2 call on a CPU.
+        self.frozen_graph = frozen_graph
+        self._frozen: dict[tuple, torch.jit.ScriptModule] = {}
+
+    def predict_noise(self, x_t: torch.Tensor, t: torch.Tensor, tokens: torch.Tensor, cam: torch.Tensor) -> torch.Tensor:
+        """ε̂ [B, 3, H, W] for x_t [B, 3, H, W], t [B], tokens [B, 4], cam [B, 6], without gradients."""
+        with torch.no_grad():
+            if not self.frozen_graph:
+                return self.model(x_t, t, tokens, cam)
+            key = (tuple(x_t.shape), tuple(tokens.shape), x_t.device.type)
+            graph = self._frozen.get(key)
+            if graph is None:
+                import warnings
+
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")  # diffusers' shape checks warn while tracing; the trace is per shape
+                    graph = torch.jit.freeze(torch.jit.trace(self.model, (x_t, t, tokens, cam), check_trace=False))
+                self._frozen[key] = graph
+            return graph(x_t, t, tokens, cam)
 
     def validate(self, prompt: str) -> None:
         parse_toy_prompt(prompt)
@@ -89,7 +109,7 @@ class ToyPrior(Prior):
         a = self.alphas_cumprod[t].view(-1, 1, 1, 1)
         with torch.no_grad():
             x_t = a.sqrt() * x.detach() + (1 - a).sqrt() * noise
-            eps = self.model(torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([tokens, torch.zeros_like(tokens)]), torch.cat([cam, cam]))
+            eps = self.predict_noise(torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([tokens, torch.zeros_like(tokens)]), torch.cat([cam, cam]))
             eps_c, eps_u = eps.chunk(2)
             eps_hat = eps_u + guidance_scale * (eps_c - eps_u)
             grad, norms = sds_gradient(eps_hat, noise, a, weighting, grad_clip)  # [B, 3, H, W], [B]
