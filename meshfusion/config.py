@@ -116,7 +116,9 @@ class Stage2Config:
     views_per_step: int = 4
     """Random cameras (renders) per SDS step."""
     lr: float = 0.01
-    """Adam learning rate of the SDF and vertex offsets (decays to 0.3 · lr)."""
+    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr)."""
+    optimizer: Literal["adam", "uniform_adam"] = "adam"
+    """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02
     """Adam learning rate of the colour field."""
     guidance_scale: float = 20.0

@@ -85,10 +85,14 @@ class DMTetStage:
         self.local_size = torch.from_numpy(grid.local_size).float().to(d)
 
     def _make_optimizer(self) -> None:
-        self.opt = torch.optim.Adam([
-            {"params": [self.sdf, self.deform], "lr": self.cfg.lr},
-            {"params": [self.field.albedo], "lr": self.cfg.colour_lr},
-        ])
+        from meshfusion.optim import UniformAdam
+
+        groups = [{"params": [self.sdf, self.deform], "lr": self.cfg.lr}, {"params": [self.field.albedo], "lr": self.cfg.colour_lr}]
+        if self.cfg.optimizer == "uniform_adam":
+            groups[1]["uniform"] = False  # colours: plain Adam
+            self.opt = UniformAdam(groups)
+        else:
+            self.opt = torch.optim.Adam(groups)
 
     def surface(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The current mesh: (vertices [M, 3], faces [F, 3])."""

@@ -45,3 +45,19 @@ def test_stage2_refused_without_stage1(tmp_path, prior_env):  # noqa: F811
     r = run_cli("run", "a red cube", "--stages", "2", "--out", "fresh", cwd=tmp_path, stages="", **prior_env)
     assert r.returncode == 2 and "stage 1" in r.stderr.lower()
     assert not (tmp_path / "fresh").exists()
+
+
+def test_stage2_uniform_adam_option_reaches_the_optimizer(stage1_run, prior_env, tmp_path):  # noqa: F811
+    import shutil
+
+    from conftest import run_cli
+    from meshfusion.checkpoint import latest_checkpoint
+
+    shutil.copytree(stage1_run / "run", tmp_path / "run", ignore=shutil.ignore_patterns("stage2", "stage3"))
+    r = run_cli("run", "a red cube", "--stages", "2", "--out", "run", *STAGE1, *STAGE2, "--set", "stage2.optimizer=uniform_adam",
+                cwd=tmp_path, stages="", **prior_env)
+    assert r.returncode == 0, r.stderr
+    _, _, meta = latest_checkpoint(tmp_path / "run" / "stage2")
+    groups = meta["stage_meta"]["optimizer"]["param_groups"]
+    assert [g["uniform"] for g in groups] == [True, False]  # surface: one step size per tensor; colours: Adam
+    assert trimesh.load(tmp_path / "run" / "stage2" / "mesh.ply", process=False).is_watertight
