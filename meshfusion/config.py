@@ -160,8 +160,8 @@ class Stage3Config:
     max_error: float = 0.01
     """Largest allowed surface deviation of the simplified mesh, as a fraction of the bounding-box diagonal.
     1% sits below what SDS resolves with the toy prior (stage 1's Chamfer-L1 is about 3% of the
-    diagonal): on the bench's 9 default stage-1 meshes it kept 2.3× fewer faces than 0.5% at the
-    same Chamfer-L1 (±0.0003)."""
+    diagonal): on the bench's 9 default stage-1 meshes it kept a median 2.4× fewer faces than 0.5%
+    at the same Chamfer-L1 (±0.0003 per prompt)."""
     max_faces: int | None = None
     """Upper bound on the face count after simplification (null: only max_error limits it)."""
     min_component_fraction: float = 0.02
