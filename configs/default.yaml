@@ -1,14 +1,14 @@
 # The default run. Every key is optional: a missing key keeps the dataclass default in
 # meshfusion/config.py, where each option is documented. Presets (fast.yaml, quality.yaml)
 # are short overrides applied on top of this file.
-# Stage 1: 600 SDS steps of 4 cameras from a light blob (2), which lets a torus's hole open; the
+# Stage 1: 1000 SDS steps of 4 cameras from a light blob (2), which lets a torus's hole open; the
 # first 30% of the steps have dark backgrounds, so that white objects stand out while their
-# shape forms (docs/stage1_experiments.md).
+# shape forms (docs/stage1_experiments.md). With the second toy prior 1000 steps beat 600 and 1500.
 seed: 0
 device: cpu
 prior: toy
 stage1:
-  steps: 600
+  steps: 1000
   views_per_step: 4
   blob_density: 2.0
   dark_background_fraction: 0.3

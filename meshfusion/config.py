@@ -35,7 +35,7 @@ CONFIGS_DIR = Path(__file__).resolve().parent.parent / "configs"
 class Stage1Config:
     """Stage 1: a coarse NeRF trained by score distillation (DreamFusion, Poole et al. 2022)."""
 
-    steps: int = 600
+    steps: int = 1000
     """Optimisation steps (SDS updates)."""
     resolution: int = 32
     """Render resolution in pixels (square); renders are resized to the prior's resolution."""
