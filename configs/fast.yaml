@@ -1,4 +1,4 @@
-# Fast preset: about 40 s for all three stages on a laptop CPU (make demo uses it).
+# Fast preset: about 30 s for all three stages on a 2-core CPU (make demo uses it).
 # Stage 1: 150 steps of 4 cameras from the dense blob (5), which converges in few steps but keeps a
 # torus's hole closed.
 stage1:
