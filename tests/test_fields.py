@@ -73,9 +73,11 @@ def test_fill_cavities_closes_a_hidden_pocket_but_keeps_a_torus_hole():
 def _genus(mesh) -> int:
     import trimesh
 
+    from meshfusion.eval.metrics import genus
+
     m = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
     assert len(m.split(only_watertight=False)) == 1
-    return (2 - m.euler_number) // 2
+    return genus(m)
 
 
 def test_close_tunnels_fills_a_narrow_tunnel_but_keeps_the_torus_hole():
