@@ -1,8 +1,10 @@
 # Fast preset: about 30 s for all three stages on a 2-core CPU (make demo uses it).
 # Stage 1: 150 steps of 4 cameras from the dense blob (5), which converges in few steps but keeps a
-# torus's hole closed.
+# torus's hole closed; a learning rate of 0.15 (3x default's) lets so few steps get there
+# (docs/stage1_experiments.md).
 stage1:
   steps: 150
+  lr: 0.15
   blob_density: 5.0
   dark_background_fraction: 0.0
   checkpoint_every: 50
