@@ -113,6 +113,8 @@ class Stage2Config:
     """Adaptive grid: target tet edge length near the stage-1 surface, world units."""
     coarse_edge: float = 0.2
     """Adaptive grid: target tet edge length far from the surface, world units."""
+    sdf_init: Literal["mesh", "density"] = "mesh"
+    """Initial SDF: "mesh" (signed distance to stage 1's coarse mesh: stage 2 starts from stage 1's surface) or "density" (log threshold − log density, Magic3D)."""
     views_per_step: int = 4
     """Random cameras (renders) per SDS step."""
     lr: float = 0.01

@@ -7,14 +7,13 @@ bounded vertex offsets and a colour field through differentiable marching tetrah
 rasterizer with SDS, normal consistency, Laplacian smoothing and the SDF sign regulariser. The tet
 grid is kept in every checkpoint (pytetwild's output differs run to run).
 
-SDF initialisation: sdf = (log τ − log σ(x)) / 4, clamped to [−1, 1] — "threshold − density" as
-Magic3D and threestudio write it, but in log space, because the field's density is exp-activated
-and spans orders of magnitude (a linear difference saturates a few voxels from the surface).
+SDF initialisation (``stage2.sdf_init``, meshfusion.geometry.sdf_init): by default the signed
+distance to stage 1's coarse mesh, so that stage 2 starts from stage 1's surface; or, as Magic3D
+and threestudio do it, "threshold − density" (in log space).
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -60,12 +59,23 @@ class DMTetStage:
         else:
             grid = regular_tet_grid(cfg.tet_res, lo, hi)
         self._set_grid(grid)
-        with torch.no_grad():
-            sigma = self.field.density_at(self.grid_vertices).clamp_min(1e-8)
-            sdf0 = ((math.log(self.level) - torch.log(sigma)) / 4).clamp(-1, 1)
+        sdf0 = self._initial_sdf(coarse)
         self.sdf = torch.nn.Parameter(sdf0.clone())
         self.deform = torch.nn.Parameter(torch.zeros_like(self.grid_vertices))
         self._make_optimizer()
+
+    def _initial_sdf(self, coarse) -> torch.Tensor:
+        """[V] SDF on the grid vertices (see the module docstring)."""
+        from meshfusion.geometry.sdf_init import sdf_from_density, sdf_from_mesh
+
+        with torch.no_grad():
+            sigma = self.field.density_at(self.grid_vertices)  # [V]
+        if self.cfg.sdf_init == "density" or coarse is None or len(coarse.faces) == 0:
+            return sdf_from_density(sigma, self.level)
+        inside = (sigma >= self.level).cpu().numpy()
+        scale = 2.0 * float(self.local_size.mean())
+        sdf = sdf_from_mesh(self.grid_vertices.cpu().numpy(), np.asarray(coarse.vertices), np.asarray(coarse.faces), inside, scale)
+        return torch.from_numpy(sdf).to(self.device)
 
     def _box(self, coarse) -> tuple[np.ndarray, np.ndarray]:
         """Stage 1's occupied box, padded, inside the field's bounds."""
