@@ -67,6 +67,8 @@ class Stage1Config:
     """Clip each image's SDS gradient norm to this (0: no clipping)."""
     view_prompts: bool = True
     """Append the view word (front/side/back/overhead) of each camera to the prompt (DreamFusion §3.2)."""
+    body_first_fraction: float = 0.7
+    """The first fraction of the steps use the prompt without its mark ("a white cube" for "a white cube with a red front"; toy prior only): the toy prior's samples of marked prompts are blown-out blobs, and a shape drawn from them is a slab (docs/stage1_experiments.md). 0: the full prompt throughout."""
     camera_condition: bool = True
     """Give the toy prior the continuous camera too (MVDream-style); text-only priors ignore it."""
     albedo_probability: float = 0.2
@@ -386,6 +388,8 @@ def validate_config(cfg: RunConfig, where: str = "config") -> None:
             raise UserError(f"{where}: {key} must be positive, got {value}")
     if not 0.0 <= cfg.stage1.t_min < cfg.stage1.t_max <= 1.0:
         raise UserError(f"{where}: need 0 <= stage1.t_min < stage1.t_max <= 1, got {cfg.stage1.t_min}, {cfg.stage1.t_max}")
+    if not 0.0 <= cfg.stage1.body_first_fraction <= 1.0:
+        raise UserError(f"{where}: stage1.body_first_fraction must be in [0, 1], got {cfg.stage1.body_first_fraction}")
     if not 0.0 <= cfg.stage1.dark_background_fraction <= 1.0:
         raise UserError(f"{where}: stage1.dark_background_fraction must be in [0, 1], got {cfg.stage1.dark_background_fraction}")
     if not 0.25 <= cfg.stage1.background_max <= 1.0:

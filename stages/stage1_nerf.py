@@ -69,6 +69,11 @@ class CoarseNeRFStage:
             return min(DARK_BACKGROUND_MAX, self.cfg.background_max)
         return self.cfg.background_max
 
+    def _prompt(self, step: int) -> str:
+        if step < self.cfg.body_first_fraction * self.total_steps:
+            return self.prior.body_prompt(self.ctx.prompt)
+        return self.ctx.prompt
+
     def _shading(self, gen: torch.Generator) -> str:
         u = float(torch.rand(1, generator=gen))
         if u < self.cfg.albedo_probability:
@@ -104,7 +109,7 @@ class CoarseNeRFStage:
         out = render(self.field, cams, cfg.resolution, n_samples=cfg.n_samples, generator=gen, shading=shading,
                      light_dirs=lights, background=background, with_normals=cfg.lambda_orientation > 0)
         images = out["image"].permute(0, 3, 1, 2)  # [B, 3, H, W]
-        cond = self.prior.condition(self.ctx.prompt, cams, view_prompts=cfg.view_prompts)
+        cond = self.prior.condition(self._prompt(step), cams, view_prompts=cfg.view_prompts)
         sds = self.prior.sds(images, cond, t_range=self._t_range(step), guidance_scale=cfg.guidance_scale,
                              weighting=cfg.sds_weighting, grad_clip=cfg.grad_clip or None, generator=gen)
         loss = sds.loss

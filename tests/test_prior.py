@@ -69,6 +69,13 @@ def test_view_prompts_off_gives_the_plain_prompt(random_weights):
     assert prior.condition("a red cube", cams).prompts == ["a red cube, front view", "a red cube, back view"]
 
 
+def test_body_prompt_drops_only_the_mark(random_weights):
+    prior = ToyPrior(weights=random_weights)
+    assert prior.body_prompt("A White Box with a violet front!") == "a white cube"
+    assert prior.body_prompt("a blue sphere with a yellow front, back view") == "a blue sphere, back view"
+    assert prior.body_prompt("a green torus") == "a green torus"
+
+
 def test_frozen_graph_predicts_the_same_noise_as_the_eager_network(random_weights):
     prior = ToyPrior(weights=random_weights)
     g = torch.Generator().manual_seed(3)

@@ -68,3 +68,23 @@ def test_dark_backgrounds_only_while_the_shape_forms(fraction, cap, expected):
     stage = object.__new__(CoarseNeRFStage)  # only the schedule is under test: no field, no prior
     stage.cfg, stage.total_steps = Stage1Config(dark_background_fraction=fraction, background_max=cap), 10
     assert [stage._background_max(step) for step in range(10)] == pytest.approx(expected)
+
+
+def test_marked_prompt_starts_without_its_mark():
+    from meshfusion.config import Stage1Config
+    from meshfusion.priors.base import Prior
+    from stages.stage1_nerf import CoarseNeRFStage
+
+    class Body(Prior):  # body_prompt as a marked toy prompt has it; nothing else is called
+        validate = condition = sds = None
+
+        def body_prompt(self, prompt):
+            return prompt.split(" with ")[0]
+
+    stage = object.__new__(CoarseNeRFStage)  # only the prompt schedule is under test
+    stage.ctx = type("Ctx", (), {"prompt": "a white cube with a red front"})()
+    stage.prior, stage.total_steps = Body(), 10
+    stage.cfg = Stage1Config(body_first_fraction=0.7)
+    assert [stage._prompt(s) for s in range(10)] == ["a white cube"] * 7 + ["a white cube with a red front"] * 3
+    stage.cfg = Stage1Config(body_first_fraction=0.0)
+    assert {stage._prompt(s) for s in range(10)} == {"a white cube with a red front"}

@@ -82,6 +82,11 @@ class Prior(ABC):
     def validate(self, prompt: str) -> None:
         """Raise UserError if this prior cannot represent the prompt."""
 
+    def body_prompt(self, prompt: str) -> str:
+        """The prompt without what is painted on the object's body (a toy prompt's "with a red front"),
+        for stage1.body_first_fraction. Text-only priors keep the prompt as it is."""
+        return prompt
+
     @abstractmethod
     def condition(self, prompt: str, cameras: Cameras, view_prompts: bool = True) -> Conditioning:
         """Conditioning for one render per camera; with ``view_prompts`` each gets its view suffix (DreamFusion §3.2)."""

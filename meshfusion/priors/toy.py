@@ -13,6 +13,7 @@ from meshfusion.errors import UserError
 from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images, sample_timesteps, sds_gradient
 from meshfusion.priors.toy_model import RESOLUTION, ToyDiffusionModel, camera_features, make_scheduler, model_from_architecture, prompt_tokens
 from meshfusion.prompt import parse_toy_prompt, view_prompt
+from meshfusion.toyworld.world import ToyPrompt
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "toy_prior.safetensors"
@@ -74,6 +75,10 @@ class ToyPrior(Prior):
 
     def validate(self, prompt: str) -> None:
         parse_toy_prompt(prompt)
+
+    def body_prompt(self, prompt: str) -> str:
+        p = parse_toy_prompt(prompt)
+        return ToyPrompt(p.shape, p.colour, None, p.view).caption()
 
     def condition(self, prompt: str, cameras: Cameras, view_prompts: bool = True) -> Conditioning:
         base = parse_toy_prompt(prompt).without_view()
