@@ -18,6 +18,7 @@ import dataclasses
 import difflib
 import functools
 import inspect
+import math
 import types
 import textwrap
 import typing
@@ -314,6 +315,13 @@ def check_value(key: str, tp: Any, value: Any, where: str) -> Any:
     if tp is float:
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return float(value)
+        if isinstance(value, str):  # YAML 1.1 reads an exponent without a dot (3e-6) as a string
+            try:
+                number = float(value)
+            except ValueError:
+                raise bad() from None
+            if math.isfinite(number):
+                return number
         raise bad()
     if tp is str:
         if isinstance(value, str):

@@ -80,12 +80,16 @@ def test_override_value_parsing():
     assert cfg.stage2.tet_grid == "adaptive" and cfg.prior == "123" and cfg.device == "cuda:1"
     assert apply_overrides(cfg, ["stage3.max_faces=null"]).stage3.max_faces is None
     assert apply_overrides(cfg, ["stage3.max_faces=none"]).stage3.max_faces is None
+    # YAML 1.1 reads an exponent without a dot as a string; a float option still takes it
+    assert apply_overrides(cfg, ["stage2.sigma_end=3e-6"]).stage2.sigma_end == 3e-6
+    assert config_from_dict({"stage1": {"lr": "1E-2"}}).stage1.lr == 0.01
 
 
 @pytest.mark.parametrize("item,needle", [
     ("stage1.steps=1.5", "must be int"),
     ("stage1.steps=true", "must be int"),
     ("stage1.lr=fast", "must be float"),
+    ("stage1.lr=nan", "must be float"),
     ("stage1.steps=", "must be int"),
     ("stage1.t_min=0.99", "t_min < stage1.t_max"),
     ("stage3.max_faces=2", "at least 4"),
