@@ -13,8 +13,10 @@ stage1:
   blob_density: 2.0
   dark_background_fraction: 0.3
   checkpoint_every: 100
+# Stage 2: 120 steps (60 in fast): from stage 1's surface, with the sharper rasterizer, more steps
+# keep helping (docs/stage2_experiments.md).
 stage2:
-  steps: 60
-  checkpoint_every: 30
+  steps: 120
+  checkpoint_every: 40
 stage3:
   max_error: 0.01

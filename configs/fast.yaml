@@ -9,6 +9,7 @@ stage1:
   dark_background_fraction: 0.0
   checkpoint_every: 50
 stage2:
+  steps: 60
   tet_res: 24
 # Stage 3: a 2% bound, in line with fast's coarser stage 1 (a few hundred faces per object).
 stage3:

@@ -2,7 +2,7 @@
 stage1:
   views_per_step: 8
 stage2:
-  steps: 120
+  steps: 200
   views_per_step: 8
   tet_res: 40
   checkpoint_every: 40

@@ -104,7 +104,7 @@ class Stage1Config:
 class Stage2Config:
     """Stage 2: a deformable tetrahedral surface (DMTet) refined through a soft rasterizer (Magic3D)."""
 
-    steps: int = 60
+    steps: int = 120
     """Optimisation steps (SDS updates of the SDF, vertex offsets and colour field)."""
     resolution: int = 64
     """Soft-rasterizer resolution in pixels (renders are resized to the prior's resolution)."""
@@ -138,9 +138,9 @@ class Stage2Config:
     """Append each camera's view word to the prompt (DreamFusion §3.2)."""
     camera_condition: bool = True
     """Give the toy prior the continuous camera too; text-only priors ignore it."""
-    sigma_start: float = 3e-4
-    """Soft-rasterizer blur (SoftRas sigma) at the start; annealed to sigma_end (coarse to fine)."""
-    sigma_end: float = 3e-5
+    sigma_start: float = 3e-5
+    """Soft-rasterizer blur (SoftRas sigma, NDC units squared: 3e-5 is 0.17 px at 64 px) at the start; annealed to sigma_end (coarse to fine). A wider blur shrinks every object a little (docs/stage2_experiments.md)."""
+    sigma_end: float = 3e-6
     """Soft-rasterizer blur at the last step."""
     max_deformation: float = 0.5
     """Vertex offsets are bounded by this fraction of the local tet edge length (DMTet)."""
@@ -154,7 +154,7 @@ class Stage2Config:
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_mask: float = 0.0
     """Weight of a mask loss that keeps the silhouette near stage 1's (0: off)."""
-    checkpoint_every: int = 30
+    checkpoint_every: int = 40
     """Checkpoint every N steps (and at the end)."""
 
 

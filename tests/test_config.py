@@ -81,7 +81,7 @@ def test_override_value_parsing():
     assert apply_overrides(cfg, ["stage3.max_faces=null"]).stage3.max_faces is None
     assert apply_overrides(cfg, ["stage3.max_faces=none"]).stage3.max_faces is None
     # YAML 1.1 reads an exponent without a dot as a string; a float option still takes it
-    assert apply_overrides(cfg, ["stage2.sigma_end=3e-6"]).stage2.sigma_end == 3e-6
+    assert apply_overrides(cfg, ["stage2.sigma_end=7e-6"]).stage2.sigma_end == 7e-6
     assert config_from_dict({"stage1": {"lr": "1E-2"}}).stage1.lr == 0.01
 
 
