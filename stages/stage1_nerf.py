@@ -6,8 +6,8 @@ view-dependent prompt of each camera (for a marked object, the first ``body_firs
 steps without its mark: the prior draws the plain object far better), and adds the regularisers
 (opacity sparsity, alpha entropy, DreamFusion's orientation loss, density TV). The grid grows
 coarse-to-fine (17³ → 33³ vertices), the t-range anneals downwards, the learning rate decays
-exponentially. A NaN/inf loss or parameter
-restores the last good state, halves the learning rate, and is logged.
+exponentially. A NaN/inf loss or parameter restores the last good state, halves the learning
+rate, and is logged.
 
 At the end, before the field is saved and meshed, tunnels narrower than about 2 · close_tunnels
 voxels are closed, and pockets of low density that the object encloses (fog no camera sees) are
