@@ -355,7 +355,12 @@ def cmd_prior_train(args: argparse.Namespace) -> int:
         raise UserError(f"--minutes must be positive, got {args.minutes}")
     _check_device(args.device)
     train_prior = _lazy("meshfusion.priors.training", "train_prior", "prior training")
-    train_prior(out_dir=out, minutes=args.minutes, seed=args.seed, device=args.device)
+    if args.init is not None and not Path(args.init).is_file():
+        raise UserError(f"--init {args.init}: no such weights file")
+    if args.marked_share is not None and not 0.0 <= args.marked_share <= 1.0:
+        raise UserError(f"--marked-share must be between 0 and 1, got {args.marked_share}")
+    train_prior(out_dir=out, minutes=args.minutes, seed=args.seed, device=args.device,
+                init=args.init, marked_share=args.marked_share)
     return EXIT_OK
 
 
@@ -472,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--minutes", type=float, help="time budget (default: the trainer's own)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu")
+    train.add_argument("--init", metavar="WEIGHTS", help="start from these prior weights (a fine-tune) instead of from scratch")
+    train.add_argument("--marked-share", type=float, metavar="P",
+                       help="share of training images showing a marked cube or sphere (default: the first recipe's 1/6)")
     train.set_defaults(func=cmd_prior_train)
     sample = prior_sub.add_parser("sample", help="sample a grid of images for a prompt")
     sample.add_argument("prompt", metavar="PROMPT")

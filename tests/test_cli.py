@@ -393,14 +393,22 @@ def test_prior_commands_call_the_integrators_functions(in_process, tmp_path, mon
 
     calls = {}
     training = types.ModuleType("meshfusion.priors.training")
-    training.train_prior = lambda **kw: calls.setdefault("train", kw)
+    training.train_prior = lambda **kw: calls.update(train=kw)
     sampling = types.ModuleType("meshfusion.priors.sampling")
-    sampling.sample_grid = lambda **kw: calls.setdefault("sample", kw)
+    sampling.sample_grid = lambda **kw: calls.update(sample=kw)
     monkeypatch.setitem(sys.modules, "meshfusion.priors.training", training)
     monkeypatch.setitem(sys.modules, "meshfusion.priors.sampling", sampling)
     code, _, err = in_process("prior", "train", "--out", "p", "--minutes", "1.5", "--seed", "3")
     assert code == 0, err
-    assert calls["train"] == {"out_dir": Path("p"), "minutes": 1.5, "seed": 3, "device": "cpu"}
+    assert calls["train"] == {"out_dir": Path("p"), "minutes": 1.5, "seed": 3, "device": "cpu", "init": None, "marked_share": None}
+    (tmp_path / "w.safetensors").write_bytes(b"x")
+    code, _, err = in_process("prior", "train", "--out", "q", "--init", str(tmp_path / "w.safetensors"), "--marked-share", "0.5")
+    assert code == 0, err
+    assert (calls["train"]["init"], calls["train"]["marked_share"]) == (str(tmp_path / "w.safetensors"), 0.5)
+    code, _, err = in_process("prior", "train", "--out", "q", "--init", str(tmp_path / "missing.safetensors"))
+    assert_one_line_error(code, err, "no such weights file")
+    code, _, err = in_process("prior", "train", "--out", "q", "--marked-share", "1.5")
+    assert_one_line_error(code, err, "between 0 and 1")
     code, _, err = in_process("prior", "sample", "a red cube", "-n", "4", "-o", "g.png", "--guidance", "5")
     assert code == 0, err
     assert calls["sample"] == {"prompt": "a red cube", "n": 4, "out_path": Path("g.png"), "seed": 0,

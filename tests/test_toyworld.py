@@ -50,6 +50,19 @@ def test_held_out_combinations_never_in_training():
     assert len(train) == 6 * 7 - 4 + 2 * 7 * 6 - 1
 
 
+def test_marked_share_sets_the_share_of_marked_objects():
+    import random
+
+    default = sample_objects(6000, random.Random(0))
+    assert sum(o.mark is not None for o in default) / 6000 == pytest.approx(1 / 6, abs=0.02)
+    half = sample_objects(6000, random.Random(0), marked_share=0.5)
+    # a little over 0.5: the held-out draws that are thrown away are mostly plain ones
+    assert sum(o.mark is not None for o in half) / 6000 == pytest.approx(0.5, abs=0.04)
+    assert all(o.shape in ("cube", "sphere") and o.mark != o.colour for o in half if o.mark)
+    assert {o.shape for o in half if not o.mark} == {"cube", "sphere", "cylinder", "cone", "torus", "pyramid"}
+    assert not any(is_held_out(o) for o in half)
+
+
 def test_ground_truth_marked_cube_colours_only_the_front():
     m = ground_truth_mesh("a white cube with a red front")
     cols = np.asarray(m.visual.vertex_colors)[:, :3] / 255

@@ -66,8 +66,22 @@ def export_weights(ema: ToyDiffusionModel, path: Path, card: dict) -> None:
     atomic_write_text(path.with_suffix(".json"), json.dumps(card, indent=2, sort_keys=True) + "\n")
 
 
-def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str = "cpu", threads: int = 1) -> Path:
-    """Train (or continue training) the toy prior in ``out_dir`` for a total of ``minutes`` of wall time."""
+def train_prior(
+    out_dir: Path,
+    minutes: float | None,
+    seed: int = 0,
+    device: str = "cpu",
+    threads: int = 1,
+    init: Path | None = None,
+    marked_share: float | None = None,
+) -> Path:
+    """Train (or continue training) the toy prior in ``out_dir`` for a total of ``minutes`` of wall time.
+
+    ``init``: a prior weights file to start from (a fine-tune: the model and its EMA start from those
+    weights, the optimiser and the step count from zero); ignored when ``out_dir`` already has a
+    checkpoint, which holds the run's own weights. ``marked_share``: the share of training images
+    that show a marked cube or sphere (default: 1/6, as the first recipe draws them).
+    """
     from meshfusion.priors.sampling import cameras_for_prompts, ddim_sample, save_grid
     from meshfusion.toyworld.dataset import TrainingBatches
     from meshfusion.toyworld.renderer import ToyRenderer
@@ -84,11 +98,18 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
     renderer = ToyRenderer(size=RESOLUTION, max_batch=BATCH)
     found = latest_checkpoint(ckpt_dir)
     # a run continues with the network it started with (older runs: the legacy one)
-    model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel()).to(device)
+    init_meta = None
+    if found is None and init is not None:
+        from meshfusion.priors.toy import load_toy_model
+
+        model = load_toy_model(Path(init)).train().requires_grad_(True).to(device)  # a clear error when the file is missing or corrupt
+        init_meta = json.loads(Path(init).with_suffix(".json").read_text()) if Path(init).with_suffix(".json").is_file() else {}
+    else:
+        model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel()).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=0.0)
     alphas_cumprod = make_scheduler().alphas_cumprod.to(device)  # [1000]
-    data = TrainingBatches(renderer, seed=seed + 1)
+    data = TrainingBatches(renderer, seed=seed + 1, marked_share=marked_share)
     gen = torch.Generator().manual_seed(seed + 2)
     step, elapsed = 0, 0.0
 
@@ -178,7 +199,10 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
         print(f"stopped at step {step}; run the same command again to continue", file=sys.stderr)
         return out_dir
     card = {
-        "command": f"meshfusion prior train --out {out_dir} --minutes {minutes} --seed {seed}",
+        "command": f"meshfusion prior train --out {out_dir} --minutes {minutes} --seed {seed}"
+        + (f" --init {init}" if init is not None else "")
+        + (f" --marked-share {marked_share}" if marked_share is not None else ""),
+        "marked_share": marked_share if marked_share is not None else 1 / 6,
         "steps": step,
         "wall_time_min": round(elapsed / 60, 2),
         "images_seen": step * BATCH,
@@ -196,6 +220,8 @@ def train_prior(out_dir: Path, minutes: float | None, seed: int = 0, device: str
         "seed": seed,
         "machine": "2 CPU cores" if device == "cpu" else device,
     }
+    if init_meta is not None:
+        card["initialised_from"] = {k: init_meta.get(k) for k in ("command", "steps", "wall_time_min", "images_seen", "seed")}
     export_weights(ema, out_dir / "toy_prior.safetensors", card)
     print(f"done: {step} steps in {elapsed / 60:.1f} min; weights {out_dir / 'toy_prior.safetensors'}", file=log, flush=True)
     return out_dir / "toy_prior.safetensors"

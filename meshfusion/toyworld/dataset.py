@@ -21,15 +21,27 @@ from meshfusion.toyworld.world import (
 )
 
 
-def sample_objects(n: int, rng: random.Random, mark_probability: float = 0.5) -> list[ToyPrompt]:
-    """Objects of the training set: shape uniform, colour uniform, cube/sphere marked with ``mark_probability``; held-out excluded."""
+def sample_objects(n: int, rng: random.Random, mark_probability: float = 0.5, marked_share: float | None = None) -> list[ToyPrompt]:
+    """Objects of the training set, held-out combinations excluded; colours uniform.
+
+    By default the shape is uniform and a cube or sphere is marked with ``mark_probability`` (so
+    1/6 of the objects are marked). With ``marked_share`` that share of the objects is a marked
+    cube or sphere and the rest are plain objects of a uniform shape.
+    """
     out = []
     while len(out) < n:
-        shape = rng.choice(SHAPES)
-        colour = rng.choice(COLOURS)
         mark = None
-        if shape in MARKABLE_SHAPES and rng.random() < mark_probability:
-            mark = rng.choice([c for c in COLOURS if c != colour])
+        if marked_share is None:  # the draws in the order of the first recipe, so that its stream is unchanged
+            shape = rng.choice(SHAPES)
+            colour = rng.choice(COLOURS)
+            if shape in MARKABLE_SHAPES and rng.random() < mark_probability:
+                mark = rng.choice([c for c in COLOURS if c != colour])
+        else:
+            marked = rng.random() < marked_share
+            shape = rng.choice(MARKABLE_SHAPES if marked else SHAPES)
+            colour = rng.choice(COLOURS)
+            if marked:
+                mark = rng.choice([c for c in COLOURS if c != colour])
         p = ToyPrompt(shape, colour, mark)
         if not is_held_out(p):
             out.append(p)
@@ -54,13 +66,14 @@ def random_caption(obj: ToyPrompt, view: str, rng: random.Random, drop_colour: f
 class TrainingBatches:
     """Yields (images [B, 3, H, W] in [0, 1], captions as ToyPrompt, cameras) from a seeded stream."""
 
-    def __init__(self, renderer, seed: int):
+    def __init__(self, renderer, seed: int, marked_share: float | None = None):
         self.renderer = renderer
+        self.marked_share = marked_share
         self.rng = random.Random(seed)
         self.gen = torch.Generator().manual_seed(seed)
 
     def next(self, batch: int) -> tuple[torch.Tensor, list[ToyPrompt], Cameras]:
-        objs = sample_objects(batch, self.rng)
+        objs = sample_objects(batch, self.rng, marked_share=self.marked_share)
         cams = sample_cameras(batch, self.gen)
         lights = light_directions(cams, self.gen).numpy()
         backgrounds = (0.25 + 0.75 * torch.rand(batch, generator=self.gen)).numpy()
