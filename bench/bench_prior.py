@@ -19,7 +19,7 @@ import torch
 from meshfusion.eval.evaluator import load_evaluator
 from meshfusion.priors.sampling import cameras_for_prompts, ddim_sample
 from meshfusion.priors.toy import ToyPrior, load_toy_model, toy_weights_path
-from meshfusion.toyworld.world import ALBEDO, HELD_OUT, ToyPrompt, training_prompts
+from meshfusion.toyworld.world import HELD_OUT, ToyPrompt, training_prompts
 
 
 def judge_batch(evaluator, images):
@@ -61,19 +61,71 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
             "mark_acc_single_view": mark_ok / max(marked, 1), "worst_prompts": [(k, round(a, 3)) for a, k in worst]}
 
 
+def _true_renders(prompts, cams, generator):
+    """Renders of the toy world for (prompt, camera) pairs, with the spec's light and background: [B, 3, H, W]."""
+    import numpy as np
+
+    from meshfusion.cameras import light_directions
+    from meshfusion.priors.toy_model import RESOLUTION
+    from meshfusion.toyworld.renderer import ToyRenderer
+
+    renderer = _true_renders.__dict__.setdefault("renderer", ToyRenderer(RESOLUTION))
+    lights = light_directions(cams, generator).numpy()
+    backgrounds = (0.25 + 0.75 * torch.rand(len(prompts), generator=generator)).numpy()
+    im = renderer.render([(p.shape, p.colour, p.mark) for p in prompts], cams, lights, backgrounds)
+    return torch.from_numpy(np.ascontiguousarray(im[..., :3].transpose(0, 3, 1, 2)))
+
+
+def red_share(images):
+    """Share of pixels that are red: red channel above 0.25 and over twice green and blue (shading keeps the hue)."""
+    r, g, b = images[:, 0], images[:, 1], images[:, 2]
+    return float(((r > 0.25) & (r > 2 * g) & (r > 2 * b)).float().mean())
+
+
 def view_word_effect(model, n=32, steps=20, guidance=7.5):
-    """Share of mark-coloured pixels in samples of 'a white cube with a red front' with the front vs the back view word."""
-    red = torch.tensor(ALBEDO["red"]).view(1, 3, 1, 1)
+    """Red pixels in 'a white cube with a red front' by view word: samples, and true renders of the same cameras."""
     out = {}
-    for view in ("front", "back"):
+    for view in ("front", "side", "back", "overhead"):
         g = torch.Generator().manual_seed(1)
         ps, cams = cameras_for_prompts([ToyPrompt("cube", "white", "red", view)] * n, g)
         imgs = ddim_sample(model, ps, cams, guidance=guidance, steps=steps, generator=g)
-        # a pixel is 'red' when it is within 0.15 of red albedo under some shading factor: compare chromaticity
-        chroma = imgs / imgs.sum(1, keepdim=True).clamp_min(1e-3)
-        red_c = red / red.sum()
-        out[view] = float(((chroma - red_c).abs().sum(1) < 0.15).float().mean())
-    return {"red_pixel_share_front_view": out["front"], "red_pixel_share_back_view": out["back"]}
+        out[view] = {"samples": round(red_share(imgs), 4), "true_renders": round(red_share(_true_renders(ps, cams, g)), 4)}
+    return {"red_pixel_share": out}
+
+
+def silhouette_bias(model, n=48, steps=20, guidances=(7.5, 20.0)):
+    """How the samples' silhouettes differ from true renders of the same cameras, in pixel rows (32×32 images).
+
+    The silhouette is where an image differs from its border's median colour by more than 0.2 in some
+    channel. A positive 'bottom' means the samples reach lower than the object does; SDS inherits
+    such a bias (stage 1's flat-based shapes extend below their base)."""
+    out = {}
+    for guidance in guidances:
+        rows = {}
+        for shape, colour in [("cube", "blue"), ("cylinder", "red"), ("cone", "purple"), ("pyramid", "green"), ("sphere", "blue"), ("torus", "red")]:
+            g = torch.Generator().manual_seed(0)
+            ps, cams = cameras_for_prompts([ToyPrompt(shape, colour)] * n, g)
+            samples = ddim_sample(model, ps, cams, guidance=guidance, steps=steps, generator=g)
+            truth = _true_renders(ps, cams, g)
+            (ts, bs, hs), (tt, bt, ht) = _silhouette_rows(samples), _silhouette_rows(truth)
+            ok = (hs > 0) & (ht > 0)
+            rows[shape] = {"top": round(float((tt - ts)[ok].mean()), 2), "bottom": round(float((bs - bt)[ok].mean()), 2),
+                           "height_ratio": round(float((hs / ht.clamp_min(1))[ok].mean()), 3)}
+        out[str(guidance)] = rows
+    return {"silhouette_bias_rows": out, "note": "top > 0: the sample reaches higher than the object; bottom > 0: lower"}
+
+
+def _silhouette_rows(images):
+    """(top row, bottom row, height) of each image's silhouette [B] each; empty silhouettes have height 0."""
+    border = torch.cat([images[:, :, 0], images[:, :, -1], images[:, :, :, 0], images[:, :, :, -1]], dim=2)
+    bg = border.median(dim=2).values[:, :, None, None]
+    mask = (images - bg).abs().amax(1) > 0.2  # [B, H, W]
+    rows = mask.sum(2) >= 2  # [B, H]: a row with at least two object pixels
+    idx = torch.arange(images.shape[-2]).float()
+    top = torch.where(rows, idx, torch.full_like(idx, 1e9)).amin(1)
+    bottom = torch.where(rows, idx, torch.full_like(idx, -1e9)).amax(1)
+    height = rows.sum(1).float()
+    return top, bottom, height
 
 
 def sds_speed(res, weights=None, reps=30):
@@ -120,6 +172,7 @@ def main():
                                             args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
         "view_word": view_word_effect(model, guidance=args.guidance),
+        **silhouette_bias(model),
         **sds_speeds(args.weights),
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,
         "bench_seconds": round(time.time() - t0, 1),
