@@ -360,7 +360,7 @@ def cmd_prior_train(args: argparse.Namespace) -> int:
     if args.marked_share is not None and not 0.0 <= args.marked_share <= 1.0:
         raise UserError(f"--marked-share must be between 0 and 1, got {args.marked_share}")
     train_prior(out_dir=out, minutes=args.minutes, seed=args.seed, device=args.device,
-                init=args.init, marked_share=args.marked_share)
+                init=args.init, marked_share=args.marked_share, ray_map=args.ray_map)
     return EXIT_OK
 
 
@@ -480,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--init", metavar="WEIGHTS", help="start from these prior weights (a fine-tune) instead of from scratch")
     train.add_argument("--marked-share", type=float, metavar="P",
                        help="share of training images showing a marked cube or sphere (default: the first recipe's 1/6)")
+    train.add_argument("--ray-map", action="store_true",
+                       help="give the network each pixel's camera ray as extra input channels (a new run, or a fine-tune of --init)")
     train.set_defaults(func=cmd_prior_train)
     sample = prior_sub.add_parser("sample", help="sample a grid of images for a prompt")
     sample.add_argument("prompt", metavar="PROMPT")

@@ -104,6 +104,39 @@ def test_legacy_weights_without_architecture_load_as_the_first_network(tmp_path)
         assert torch.allclose(loaded(x, t, tok, cam), legacy.eval()(x, t, tok, cam), atol=1e-6)
 
 
+def test_ray_map_is_the_cameras_rays_and_zero_for_a_dropped_camera():
+    from meshfusion.priors.toy_model import camera_features, camera_ray_map
+
+    cams = Cameras.from_lists([0.0, 37.0, 200.0, 300.0], [0.0, 20.0, -10.0, 79.0], [2.0, 2.3, 2.6, 2.1])
+    _, dirs = cams.rays(8)  # [B, H, W, 3]
+    rays = camera_ray_map(camera_features(cams.azimuth_deg, cams.elevation_deg, cams.distance), 8)  # [B, 3, H, W]
+    assert torch.allclose(rays.permute(0, 2, 3, 1), dirs, atol=1e-6)
+    assert torch.allclose(rays[0, :, 3:5, 3:5], torch.tensor([0.0, 0.0, -1.0]).view(3, 1, 1), atol=0.2)  # front camera looks down −z
+    dropped = camera_ray_map(torch.zeros(2, 6), 8)
+    assert torch.isfinite(dropped).all() and (dropped == 0).all()
+
+
+def test_ray_map_copy_predicts_the_same_and_round_trips(tmp_path):
+    from meshfusion.priors.toy_model import with_ray_map
+
+    torch.manual_seed(0)
+    plain = ToyDiffusionModel().eval()
+    rays = with_ray_map(plain).eval()
+    assert rays.ray_map and rays.unet.conv_in.in_channels == 2 * plain.unet.conv_in.in_channels
+    g = torch.Generator().manual_seed(1)
+    x, t, tok, cam = torch.randn(2, 3, 32, 32, generator=g), torch.tensor([10, 700]), torch.tensor([[1, 2, 0, 1], [0, 0, 0, 0]]), torch.randn(2, 6, generator=g)
+    with torch.no_grad():
+        assert torch.allclose(rays(x, t, tok, cam), plain(x, t, tok, cam), atol=1e-6)
+        rays.unet.conv_in.weight[:, plain.unet.conv_in.in_channels :].normal_()  # once the ray weights are trained, the rays matter
+        assert not torch.allclose(rays(x, t, tok, cam), plain(x, t, tok, cam), atol=1e-3)
+    path = tmp_path / "rays.safetensors"
+    export_weights(rays, path, {"test": True})
+    loaded = load_toy_model(path)
+    assert loaded.ray_map
+    with torch.no_grad():
+        assert torch.allclose(loaded(x, t, tok, cam), rays(x, t, tok, cam), atol=1e-6)
+
+
 def test_nan_images_are_a_clear_error(random_weights):
     prior = ToyPrior(weights=random_weights)
     cams = sample_cameras(1, torch.Generator().manual_seed(0))

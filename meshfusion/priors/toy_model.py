@@ -97,6 +97,28 @@ class ToyTextEncoder(nn.Module):
         return self.norm(e + self.slot)
 
 
+def camera_ray_map(camera: torch.Tensor, size: int) -> torch.Tensor:
+    """World-space unit ray directions through the pixel centres [B, 3, size, size], rebuilt from camera features [B, 6].
+
+    The same rays as ``Cameras.rays`` (the camera looks at the origin, up +y, the toy world's field of
+    view). A dropped camera (all features 0) gives a zero map.
+    """
+    import math
+
+    from meshfusion.cameras import FOV_DEG
+
+    sin_az, cos_az, sin_el, cos_el, present = camera[:, 0], camera[:, 1], camera[:, 2], camera[:, 3], camera[:, 5]
+    forward = -torch.stack([cos_el * sin_az, sin_el, cos_el * cos_az], dim=-1)  # [B, 3] towards the origin
+    right = torch.stack([cos_az, torch.zeros_like(cos_az), -sin_az], dim=-1)  # forward × up, normalised
+    up = torch.linalg.cross(right, forward)
+    tan = math.tan(math.radians(FOV_DEG) / 2)
+    idx = (torch.arange(size, dtype=camera.dtype, device=camera.device) + 0.5) / size * 2 - 1
+    y, x = torch.meshgrid(-idx, idx, indexing="ij")  # row 0 at the top
+    d = (x * tan)[None, :, :, None] * right[:, None, None] + (y * tan)[None, :, :, None] * up[:, None, None] + forward[:, None, None]
+    d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)  # a dropped camera's rays are all 0: no division by 0
+    return d.permute(0, 3, 1, 2) * present.view(-1, 1, 1, 1)
+
+
 class ToyDiffusionModel(nn.Module):
     """Text encoder + UNet: predicts the noise ε̂(x_t, t, text, camera).
 
@@ -104,27 +126,35 @@ class ToyDiffusionModel(nn.Module):
     (pixel unshuffle/shuffle): the same 32×32 images at a quarter of the positions, about half the
     time per training step and per SDS call. ``text_in_time_embedding`` adds the prompt's token
     embeddings to the time embedding beside the camera, so that every ResNet block sees the colour
-    and shape, not only the cross-attention at the lowest resolution.
+    and shape, not only the cross-attention at the lowest resolution. ``ray_map`` also gives the
+    UNet each pixel's world-space ray direction as 3 more input channels (``camera_ray_map``), so
+    that where the camera looks is known per pixel, not only as one global vector.
     """
 
-    def __init__(self, unet_config: dict | None = None, patch: int = PATCH, text_in_time_embedding: bool = True):
+    def __init__(self, unet_config: dict | None = None, patch: int = PATCH, text_in_time_embedding: bool = True, ray_map: bool = False):
         super().__init__()
         from diffusers import UNet2DConditionModel
 
         self.unet_config = dict(UNET_CONFIG if unet_config is None else unet_config)
+        if ray_map:
+            self.unet_config["in_channels"] = 6 * patch * patch
         self.patch = patch
         self.text_in_time_embedding = text_in_time_embedding
+        self.ray_map = ray_map
         self.text_encoder = ToyTextEncoder()
         self.unet = UNet2DConditionModel(**self.unet_config)
 
     def architecture(self) -> dict:
         """What a weights file records so that it loads into the same network."""
-        return {"unet_config": self.unet_config, "patch": self.patch, "text_in_time_embedding": self.text_in_time_embedding}
+        arch = {"unet_config": self.unet_config, "patch": self.patch, "text_in_time_embedding": self.text_in_time_embedding}
+        return arch | ({"ray_map": True} if self.ray_map else {})
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, tokens: torch.Tensor, camera: torch.Tensor) -> torch.Tensor:
         """x_t [B, 3, H, W] in model space ([-1, 1] images noised), t [B] int, tokens [B, 4], camera [B, 6] → ε̂ [B, 3, H, W]."""
         text = self.text_encoder(tokens)  # [B, 4, D]
         labels = torch.cat([camera, text.flatten(1)], dim=1) if self.text_in_time_embedding else camera
+        if self.ray_map:
+            x_t = torch.cat([x_t, camera_ray_map(camera, x_t.shape[-1]).to(x_t.dtype)], dim=1)  # [B, 6, H, W]
         x = F.pixel_unshuffle(x_t, self.patch) if self.patch > 1 else x_t
         eps = self.unet(x, t, encoder_hidden_states=text, class_labels=labels).sample
         return F.pixel_shuffle(eps, self.patch) if self.patch > 1 else eps
@@ -134,7 +164,21 @@ def model_from_architecture(meta: dict) -> ToyDiffusionModel:
     """The network a weights file's metadata describes; files without it are the first (legacy) prior."""
     if "patch" not in meta:
         return ToyDiffusionModel(dict(meta.get("unet_config", LEGACY_UNET_CONFIG)), patch=1, text_in_time_embedding=False)
-    return ToyDiffusionModel(dict(meta["unet_config"]), patch=int(meta["patch"]), text_in_time_embedding=bool(meta["text_in_time_embedding"]))
+    model = ToyDiffusionModel(dict(meta["unet_config"]), patch=int(meta["patch"]), text_in_time_embedding=bool(meta["text_in_time_embedding"]),
+                              ray_map=bool(meta.get("ray_map", False)))
+    return model
+
+
+def with_ray_map(model: ToyDiffusionModel) -> ToyDiffusionModel:
+    """A ray-map copy of a prior that predicts exactly what it does: the new input channels' weights start at zero."""
+    if model.ray_map:
+        return model
+    new = ToyDiffusionModel(dict(model.unet_config), patch=model.patch, text_in_time_embedding=model.text_in_time_embedding, ray_map=True)
+    state = model.state_dict()
+    w = state["unet.conv_in.weight"]  # [C, 3·p², k, k]
+    state["unet.conv_in.weight"] = torch.cat([w, torch.zeros_like(w)], dim=1)
+    new.load_state_dict(state)
+    return new
 
 
 def make_scheduler():

@@ -38,6 +38,7 @@ from meshfusion.priors.toy_model import (
     make_scheduler,
     model_from_architecture,
     prompt_tokens,
+    with_ray_map,
 )
 
 BATCH = 64
@@ -74,13 +75,16 @@ def train_prior(
     threads: int = 1,
     init: Path | None = None,
     marked_share: float | None = None,
+    ray_map: bool = False,
 ) -> Path:
     """Train (or continue training) the toy prior in ``out_dir`` for a total of ``minutes`` of wall time.
 
     ``init``: a prior weights file to start from (a fine-tune: the model and its EMA start from those
     weights, the optimiser and the step count from zero); ignored when ``out_dir`` already has a
     checkpoint, which holds the run's own weights. ``marked_share``: the share of training images
-    that show a marked cube or sphere (default: 1/6, as the first recipe draws them).
+    that show a marked cube or sphere (default: 1/6, as the first recipe draws them). ``ray_map``:
+    give the network per-pixel camera rays (``ToyDiffusionModel``); with ``init``, the new input
+    weights start at zero, so training starts from exactly the initial prior's predictions.
     """
     from meshfusion.priors.sampling import cameras_for_prompts, ddim_sample, save_grid
     from meshfusion.toyworld.dataset import TrainingBatches
@@ -102,10 +106,11 @@ def train_prior(
     if found is None and init is not None:
         from meshfusion.priors.toy import load_toy_model
 
-        model = load_toy_model(Path(init)).train().requires_grad_(True).to(device)  # a clear error when the file is missing or corrupt
+        model = load_toy_model(Path(init))  # a clear error when the file is missing or corrupt
+        model = (with_ray_map(model) if ray_map else model).train().requires_grad_(True).to(device)
         init_meta = json.loads(Path(init).with_suffix(".json").read_text()) if Path(init).with_suffix(".json").is_file() else {}
     else:
-        model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel()).to(device)
+        model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel(ray_map=ray_map)).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=0.0)
     alphas_cumprod = make_scheduler().alphas_cumprod.to(device)  # [1000]
@@ -201,7 +206,8 @@ def train_prior(
     card = {
         "command": f"meshfusion prior train --out {out_dir} --minutes {minutes} --seed {seed}"
         + (f" --init {init}" if init is not None else "")
-        + (f" --marked-share {marked_share}" if marked_share is not None else ""),
+        + (f" --marked-share {marked_share}" if marked_share is not None else "")
+        + (" --ray-map" if ray_map else ""),
         "marked_share": marked_share if marked_share is not None else 1 / 6,
         "steps": step,
         "wall_time_min": round(elapsed / 60, 2),
@@ -214,6 +220,7 @@ def train_prior(
         "unet_config": model.unet_config,
         "patch": model.patch,
         "text_in_time_embedding": model.text_in_time_embedding,
+        "ray_map": model.ray_map,
         "scheduler_config": SCHEDULER_CONFIG,
         "world_spec": __import__("meshfusion.toyworld.world", fromlist=["WORLD_SPEC_VERSION"]).WORLD_SPEC_VERSION,
         "threads": threads,
