@@ -137,6 +137,17 @@ def test_ray_map_copy_predicts_the_same_and_round_trips(tmp_path):
         assert torch.allclose(loaded(x, t, tok, cam), rays(x, t, tok, cam), atol=1e-6)
 
 
+def test_a_prior_that_predicts_nan_is_a_clear_error_not_a_zero_gradient(random_weights, monkeypatch):
+    from meshfusion.priors.base import PriorOutputError
+
+    prior = ToyPrior(weights=random_weights)
+    monkeypatch.setattr(prior, "predict_noise", lambda x_t, t, tokens, cam: torch.full_like(x_t, float("nan")))
+    cams = sample_cameras(1, torch.Generator().manual_seed(0))
+    with pytest.raises(PriorOutputError, match="NaN or inf noise"):
+        prior.sds(torch.rand(1, 3, 32, 32), prior.condition("a red cube", cams))
+    assert issubclass(PriorOutputError, UserError)  # the CLI prints it as one line
+
+
 def test_nan_images_are_a_clear_error(random_weights):
     prior = ToyPrior(weights=random_weights)
     cams = sample_cameras(1, torch.Generator().manual_seed(0))

@@ -14,10 +14,15 @@ from typing import Any
 import torch
 
 from meshfusion.cameras import Cameras
+from meshfusion.errors import UserError
 
 
 class PriorInputError(ValueError):
     """Images handed to SDS are not finite or not of the expected shape."""
+
+
+class PriorOutputError(UserError):
+    """The prior's own prediction is not finite (a broken or overflowing prior, not a broken render)."""
 
 
 @dataclass
@@ -55,13 +60,21 @@ def sample_timesteps(batch: int, t_range: tuple[float, float], num_train_timeste
 def sds_gradient(
     eps_hat: torch.Tensor, noise: torch.Tensor, alphas_cumprod_t: torch.Tensor, weighting: str, grad_clip: float | None
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The SDS gradient w(t) (ε̂ − ε) [B, ...], each image's norm clipped to ``grad_clip``, and those norms [B]."""
+    """The SDS gradient w(t) (ε̂ − ε) [B, ...], each image's norm clipped to ``grad_clip``, and those norms [B].
+
+    A non-finite ε̂ from finite images is the prior's fault (bad weights, or fp16 overflow): a clear
+    error, never a gradient silently zeroed."""
+    if not torch.isfinite(eps_hat).all():
+        raise PriorOutputError(
+            "the prior predicted NaN or inf noise for finite images: its weights may be corrupt or diverged"
+            " (retrain or reinstall them), or fp16 overflowed (try --set prior_dtype=fp32)"
+        )
     grad = sds_weight(alphas_cumprod_t, weighting) * (eps_hat - noise)
     norms = grad.flatten(1).norm(dim=1)
     if grad_clip is not None:
         grad = grad * (grad_clip / norms.clamp_min(grad_clip)).view(-1, *([1] * (grad.dim() - 1)))
         norms = norms.clamp_max(grad_clip)
-    return torch.nan_to_num(grad), norms
+    return grad, norms
 
 
 def check_images(images: torch.Tensor) -> None:
