@@ -126,8 +126,8 @@ class Stage2Config:
     """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02
     """Adam learning rate of the colour field."""
-    guidance_scale: float = 20.0
-    """Classifier-free guidance scale of the SDS gradient."""
+    guidance_scale: float = 7.5
+    """Classifier-free guidance scale of the SDS gradient. Lower than stage 1's 20: at 20 the prior's samples are 9–24% larger than the objects (bench/bench_prior.py's silhouette bias), and stage 2 only refines a shape that is already there; 7.5 gave 7 of the bench's 9 default stage-2 meshes a lower Chamfer-L1 (docs/stage2_experiments.md)."""
     t_min: float = 0.02
     """Lower end of the diffusion time range (refinement uses smaller t than stage 1)."""
     t_max: float = 0.6
