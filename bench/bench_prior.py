@@ -10,6 +10,7 @@ held-out combinations; the view word visibly changes the sample; one SDS call at
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from pathlib import Path
@@ -61,18 +62,24 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
             "mark_acc_single_view": mark_ok / max(marked, 1), "worst_prompts": [(k, round(a, 3)) for a, k in worst]}
 
 
+@functools.lru_cache(maxsize=1)
+def _renderer():
+    """One GL renderer for the whole benchmark (creating one opens an EGL context)."""
+    from meshfusion.priors.toy_model import RESOLUTION
+    from meshfusion.toyworld.renderer import ToyRenderer
+
+    return ToyRenderer(RESOLUTION)
+
+
 def _true_renders(prompts, cams, generator):
     """Renders of the toy world for (prompt, camera) pairs, with the spec's light and background: [B, 3, H, W]."""
     import numpy as np
 
     from meshfusion.cameras import light_directions
-    from meshfusion.priors.toy_model import RESOLUTION
-    from meshfusion.toyworld.renderer import ToyRenderer
 
-    renderer = _true_renders.__dict__.setdefault("renderer", ToyRenderer(RESOLUTION))
     lights = light_directions(cams, generator).numpy()
     backgrounds = (0.25 + 0.75 * torch.rand(len(prompts), generator=generator)).numpy()
-    im = renderer.render([(p.shape, p.colour, p.mark) for p in prompts], cams, lights, backgrounds)
+    im = _renderer().render([(p.shape, p.colour, p.mark) for p in prompts], cams, lights, backgrounds)
     return torch.from_numpy(np.ascontiguousarray(im[..., :3].transpose(0, 3, 1, 2)))
 
 

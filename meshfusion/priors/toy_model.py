@@ -98,25 +98,17 @@ class ToyTextEncoder(nn.Module):
 
 
 def camera_ray_map(camera: torch.Tensor, size: int) -> torch.Tensor:
-    """World-space unit ray directions through the pixel centres [B, 3, size, size], rebuilt from camera features [B, 6].
+    """World-space unit ray directions through the pixel centres [B, 3, size, size], from camera features [B, 6].
 
-    The same rays as ``Cameras.rays`` (the camera looks at the origin, up +y, the toy world's field of
-    view). A dropped camera (all features 0) gives a zero map.
+    The features are decoded back to cameras and their ``Cameras.rays`` are used. A dropped camera
+    (all features 0) gives a zero map.
     """
-    import math
+    from meshfusion.cameras import Cameras
 
-    from meshfusion.cameras import FOV_DEG
-
-    sin_az, cos_az, sin_el, cos_el, present = camera[:, 0], camera[:, 1], camera[:, 2], camera[:, 3], camera[:, 5]
-    forward = -torch.stack([cos_el * sin_az, sin_el, cos_el * cos_az], dim=-1)  # [B, 3] towards the origin
-    right = torch.stack([cos_az, torch.zeros_like(cos_az), -sin_az], dim=-1)  # forward × up, normalised
-    up = torch.linalg.cross(right, forward)
-    tan = math.tan(math.radians(FOV_DEG) / 2)
-    idx = (torch.arange(size, dtype=camera.dtype, device=camera.device) + 0.5) / size * 2 - 1
-    y, x = torch.meshgrid(-idx, idx, indexing="ij")  # row 0 at the top
-    d = (x * tan)[None, :, :, None] * right[:, None, None] + (y * tan)[None, :, :, None] * up[:, None, None] + forward[:, None, None]
-    d = d / d.norm(dim=-1, keepdim=True).clamp_min(1e-6)  # a dropped camera's rays are all 0: no division by 0
-    return d.permute(0, 3, 1, 2) * present.view(-1, 1, 1, 1)
+    c = camera.detach().float().cpu()
+    cams = Cameras(torch.rad2deg(torch.atan2(c[:, 0], c[:, 1])), torch.rad2deg(torch.atan2(c[:, 2], c[:, 3])), 2.3 + 0.3 * c[:, 4])
+    _, dirs = cams.rays(size)  # [B, H, W, 3]
+    return (dirs.permute(0, 3, 1, 2) * c[:, 5].view(-1, 1, 1, 1)).to(camera.device)
 
 
 class ToyDiffusionModel(nn.Module):
@@ -164,9 +156,8 @@ def model_from_architecture(meta: dict) -> ToyDiffusionModel:
     """The network a weights file's metadata describes; files without it are the first (legacy) prior."""
     if "patch" not in meta:
         return ToyDiffusionModel(dict(meta.get("unet_config", LEGACY_UNET_CONFIG)), patch=1, text_in_time_embedding=False)
-    model = ToyDiffusionModel(dict(meta["unet_config"]), patch=int(meta["patch"]), text_in_time_embedding=bool(meta["text_in_time_embedding"]),
-                              ray_map=bool(meta.get("ray_map", False)))
-    return model
+    return ToyDiffusionModel(dict(meta["unet_config"]), patch=int(meta["patch"]), text_in_time_embedding=bool(meta["text_in_time_embedding"]),
+                             ray_map=bool(meta.get("ray_map", False)))
 
 
 def with_ray_map(model: ToyDiffusionModel) -> ToyDiffusionModel:
