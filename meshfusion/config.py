@@ -55,7 +55,9 @@ class Stage1Config:
     lr_final_ratio: float = 0.2
     """The learning rate at the last step, as a fraction of lr (exponential decay)."""
     guidance_scale: float = 20.0
-    """Classifier-free guidance scale of the SDS gradient."""
+    """Classifier-free guidance scale of the SDS gradient (at the first step)."""
+    guidance_scale_final: float | None = None
+    """Guidance scale at the last step, reached by linear annealing from guidance_scale (null: constant)."""
     t_min: float = 0.2
     """Lower end of the diffusion time range t ~ U(t_min, t_max) (fractions of the 1000 steps)."""
     t_max: float = 0.98

@@ -66,6 +66,13 @@ class CoarseNeRFStage:
         hi = self.cfg.t_max + (self.cfg.t_max_final - self.cfg.t_max) * frac
         return self.cfg.t_min, max(hi, self.cfg.t_min + 0.01)
 
+    def _guidance(self, step: int) -> float:
+        end = self.cfg.guidance_scale_final
+        if end is None:
+            return self.cfg.guidance_scale
+        frac = step / max(self.total_steps - 1, 1)
+        return self.cfg.guidance_scale + (end - self.cfg.guidance_scale) * frac
+
     def _background_max(self, step: int) -> float:
         if step < self.cfg.dark_background_fraction * self.total_steps:
             return min(DARK_BACKGROUND_MAX, self.cfg.background_max)
@@ -112,7 +119,7 @@ class CoarseNeRFStage:
                      light_dirs=lights, background=background, with_normals=cfg.lambda_orientation > 0)
         images = out["image"].permute(0, 3, 1, 2)  # [B, 3, H, W]
         cond = self.prior.condition(self._prompt(step), cams, view_prompts=cfg.view_prompts)
-        sds = self.prior.sds(images, cond, t_range=self._t_range(step), guidance_scale=cfg.guidance_scale,
+        sds = self.prior.sds(images, cond, t_range=self._t_range(step), guidance_scale=self._guidance(step),
                              weighting=cfg.sds_weighting, grad_clip=cfg.grad_clip or None, generator=gen)
         loss = sds.loss
         # The SDS surrogate sums over an image's pixels (mean over images); the image-space

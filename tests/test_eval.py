@@ -162,3 +162,36 @@ def test_the_evaluators_shape_branch_cannot_see_colour_or_brightness():
         (s1, c1, _), (s2, c2, _) = model(grey), model(darker)
     torch.testing.assert_close(s1, s2, atol=1e-4, rtol=0)
     assert (c1 - c2).abs().max() > 1e-3
+
+
+def test_mark_and_body_pixels_from_the_front_back_and_a_corner():
+    """A marked cube seen straight from the front shows only its mark, from behind only its body, and
+    from a front corner above both; a plain cube has no mark pixels."""
+    from meshfusion.cameras import Cameras, light_directions
+    from meshfusion.eval.evaluator import mark_and_body_pixels
+    from meshfusion.toyworld.renderer import ToyRenderer
+
+    cams = Cameras.from_lists([0, 180, 45, 45], [0, 0, 30, 30], [2.3] * 4)
+    items = [("cube", "white", "red")] * 3 + [("cube", "white", None)]
+    mark, body = mark_and_body_pixels(ToyRenderer(size=32, max_batch=4), items, cams,
+                                      light_directions(cams, None, max_angle_deg=0.0).numpy(), np.full(4, 0.5))
+    assert mark[0] > 100 and body[0] <= 4  # the front face only (a few edge pixels at most)
+    assert mark[1] == 0 and body[1] > 100
+    assert 0.4 * body[2] < mark[2] < body[2]  # the front face; the side and top together show more (0.55 of it orthographically)
+    assert mark[3] == 0 and body[3] > 200
+
+
+def test_the_evaluator_loads_with_its_colour_branchs_width(tmp_path):
+    import torch
+
+    from meshfusion.checkpoint import save_checkpoint
+    from meshfusion.eval.evaluator import ToyEvaluator, load_evaluator
+
+    torch.manual_seed(0)
+    model = ToyEvaluator(colour_width=8).eval()
+    save_checkpoint(tmp_path / "ev.safetensors", dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
+    loaded = load_evaluator(tmp_path / "ev.safetensors")
+    x = torch.rand(2, 3, 32, 32)
+    with torch.no_grad():
+        for a, b in zip(model(x), loaded(x)):
+            torch.testing.assert_close(a, b)

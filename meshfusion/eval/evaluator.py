@@ -50,13 +50,13 @@ def standardised_luminance(images: torch.Tensor, gamma: torch.Tensor | None = No
 class ToyEvaluator(nn.Module):
     """images [B, 3, 32, 32] in [0, 1] → logits for shape [B, 6], colour [B, 7], mark [B, 8] (0 = no mark)."""
 
-    def __init__(self, width: int = 32):
+    def __init__(self, width: int = 32, colour_width: int = 16):
         super().__init__()
         self.shape_features = _cnn(1, width)
-        self.colour_features = _cnn(3, width // 2)
+        self.colour_features = _cnn(3, colour_width)
         self.shape_head = nn.Linear(4 * width, len(SHAPES))
-        self.colour_head = nn.Linear(2 * width, len(COLOURS))
-        self.mark_head = nn.Linear(2 * width, len(COLOURS) + 1)
+        self.colour_head = nn.Linear(4 * colour_width, len(COLOURS))
+        self.mark_head = nn.Linear(4 * colour_width, len(COLOURS) + 1)
 
     def forward(self, images: torch.Tensor, gamma: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if images.shape[-1] != EVAL_RESOLUTION:
@@ -100,14 +100,23 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
         tensors, _ = load_checkpoint(path)
     except CheckpointError as e:
         raise UserError(f"the evaluator's weights are corrupt ({e})") from e
-    model = ToyEvaluator()
+    if "colour_head.weight" not in tensors:
+        raise UserError(f"{path} is not evaluator weights (no colour_head.weight)")
+    model = ToyEvaluator(colour_width=tensors["colour_head.weight"].shape[1] // 4)  # the colour branch's width, from its head
     load_state_strict(model, tensors, "evaluator")
     return model.eval().requires_grad_(False)
 
 
-def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True):
+VISIBLE_PIXELS = 8
+"""A marked object's body colour and mark count as visible in a view when each covers this many pixels (of 32×32)."""
+
+
+def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, with_mark_pixels=False):
     """Renders with extra jitter (wider light cone and background range, slight scale changes),
-    or, with ``jitter=False``, exactly as toyworld.md samples them."""
+    or, with ``jitter=False``, exactly as toyworld.md samples them.
+
+    With ``with_mark_pixels``, also the visible pixels of each object's mark and of its body ([B] each,
+    from a second render without the mark: the mark is where the two differ)."""
     from meshfusion.cameras import Cameras, light_directions, sample_cameras
 
     b = len(objs)
@@ -123,7 +132,20 @@ def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True):
             sub = Cameras(cams.azimuth_deg[idx], cams.elevation_deg[idx], cams.distance[idx])
             imgs[idx] = renderer.render([items[i] for i in idx], sub, lights[idx], bgs[idx], textureless=flag)
     x = torch.from_numpy(imgs[..., :3]).permute(0, 3, 1, 2).contiguous()
-    return x, torch.tensor(tex)
+    if not with_mark_pixels:
+        return x, torch.tensor(tex)
+    mark, body = mark_and_body_pixels(renderer, items, cams, lights, bgs)
+    return x, torch.tensor(tex), mark, body
+
+
+def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds) -> tuple[torch.Tensor, torch.Tensor]:
+    """Visible pixels of each object's mark and of the rest of it, [B] each, for items = [(shape, colour, mark)]:
+    the mark is where the render differs from a render of the same object without it."""
+    marked = renderer.render(items, cameras, light_dirs, backgrounds)
+    plain = renderer.render([(shape, colour, None) for shape, colour, _ in items], cameras, light_dirs, backgrounds)
+    mark = (np.abs(marked[..., :3] - plain[..., :3]).max(-1) > 0.02).sum((1, 2))
+    body = (marked[..., 3] > 0.5).sum((1, 2)) - mark
+    return torch.from_numpy(mark), torch.from_numpy(body)
 
 
 def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
@@ -139,8 +161,12 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
     return x.clamp(0, 1)
 
 
-def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1234) -> dict:
-    """Train the evaluator; returns its held-out accuracy (fresh renders of a seed never used in training)."""
+def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1234, colour_width: int = 16,
+                    marked_share: float | None = None) -> dict:
+    """Train the evaluator; returns its held-out accuracy (fresh renders of a seed never used in training).
+
+    ``marked_share``: that share of each batch shows a marked cube or sphere (None: a cube or sphere is
+    marked with probability 0.5, so 1/6 of the objects are marked)."""
     from meshfusion.checkpoint import atomic_write_text, save_checkpoint
     from meshfusion.toyworld.dataset import sample_objects
     from meshfusion.toyworld.renderer import ToyRenderer
@@ -149,13 +175,13 @@ def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1
     rng = random.Random(seed)
     gen = torch.Generator().manual_seed(seed)
     renderer = ToyRenderer(size=EVAL_RESOLUTION, max_batch=batch)
-    model = ToyEvaluator()
+    model = ToyEvaluator(colour_width=colour_width)
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=2e-3, total_steps=steps, pct_start=0.1)
     ce = nn.CrossEntropyLoss(reduction="none")
     t0 = time.time()
     for step in range(steps):
-        objs = sample_objects(batch, rng, mark_probability=0.5)
+        objs = sample_objects(batch, rng, mark_probability=0.5, marked_share=marked_share)
         x, tex = _jittered_batch(renderer, objs, gen, rng)
         x = _augment(x, gen)
         ys = torch.tensor([SHAPES.index(o.shape) for o in objs])
@@ -190,27 +216,40 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
     gen = torch.Generator().manual_seed(seed)
     everything = sorted(HELD_OUT, key=lambda p: p.caption()) if held_out_only else plain_prompts() + marked_prompts()
     objs = [rng.choice(everything) for _ in range(n)]
-    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0, "plain": 0, "plain_colour": 0}
+    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0, "plain": 0, "plain_colour": 0, "plain_mark": 0,
+               "visible": 0, "visible_colour": 0, "visible_mark": 0}
     with torch.no_grad():
         for i in range(0, n, 100):
             chunk = objs[i : i + 100]
-            x, tex = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter)
+            x, tex, mark_px, body_px = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_mark_pixels=True)
             ls, lc, lm = model(x)
             for k, o in enumerate(chunk):
                 correct["shape"] += int(ls[k].argmax()) == SHAPES.index(o.shape)
-                if not tex[k]:
-                    correct["coloured"] += 1
-                    colour_right = int(lc[k].argmax()) == COLOURS.index(o.colour)
-                    correct["colour"] += colour_right
-                    correct["mark"] += int(lm[k].argmax()) == (COLOURS.index(o.mark) + 1 if o.mark else 0)
-                    if not o.mark:
-                        correct["plain"] += 1
-                        correct["plain_colour"] += colour_right
+                if tex[k]:
+                    continue
+                correct["coloured"] += 1
+                colour_right = int(lc[k].argmax()) == COLOURS.index(o.colour)
+                mark_right = int(lm[k].argmax()) == (COLOURS.index(o.mark) + 1 if o.mark else 0)
+                correct["colour"] += colour_right
+                correct["mark"] += mark_right
+                if not o.mark:
+                    correct["plain"] += 1
+                    correct["plain_colour"] += colour_right
+                    correct["plain_mark"] += mark_right
+                elif min(int(mark_px[k]), int(body_px[k])) >= VISIBLE_PIXELS:
+                    correct["visible"] += 1
+                    correct["visible_colour"] += colour_right
+                    correct["visible_mark"] += mark_right
     nc = max(correct["coloured"], 1)
-    # A marked object seen from its front shows mostly the mark: its body colour is ambiguous in one view.
+    # A marked object seen from its front shows mostly the mark, and from behind none of it: one view
+    # cannot always tell its body colour or its mark. The *_visible figures keep the views that show both.
     return {"shape_acc": correct["shape"] / n, "colour_acc": correct["colour"] / nc,
             "colour_acc_plain_objects": correct["plain_colour"] / max(correct["plain"], 1),
-            "mark_acc_single_view": correct["mark"] / nc, "renders": n, "seed": seed}
+            "mark_acc_plain_objects": correct["plain_mark"] / max(correct["plain"], 1),
+            "mark_acc_single_view": correct["mark"] / nc,
+            "colour_acc_marked_visible": correct["visible_colour"] / max(correct["visible"], 1),
+            "mark_acc_marked_visible": correct["visible_mark"] / max(correct["visible"], 1),
+            "marked_views_visible": correct["visible"], "renders": n, "seed": seed}
 
 
 if __name__ == "__main__":
@@ -219,6 +258,8 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description="train the toy-world evaluator")
     ap.add_argument("--out", type=Path, default=WEIGHTS)
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--colour-width", type=int, default=16, help="channels of the colour branch's first block")
+    ap.add_argument("--marked-share", type=float, default=None, help="share of marked objects per batch (default: 1/6)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    print(json.dumps(train_evaluator(args.out, steps=args.steps), indent=2))
+    print(json.dumps(train_evaluator(args.out, steps=args.steps, colour_width=args.colour_width, marked_share=args.marked_share), indent=2))
