@@ -29,37 +29,50 @@ def judge_batch(evaluator, images):
     return ls.argmax(-1), lc.argmax(-1), lm.argmax(-1)
 
 
-def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk=192):
-    from meshfusion.toyworld.world import COLOURS, SHAPES
+class _Tally:
+    """Counts of the evaluator's verdicts on images of known prompts."""
 
-    rows = []
+    def __init__(self):
+        self.n = self.marked = self.shape = self.colour = self.plain_colour = self.mark = 0
+        self.per_prompt: dict[str, list[int]] = {}
+
+    def add(self, evaluator, images, prompts):
+        from meshfusion.toyworld.world import COLOURS, SHAPES
+
+        s, c, m = judge_batch(evaluator, images)
+        for k, p in enumerate(prompts):
+            ok_s, ok_c = int(s[k]) == SHAPES.index(p.shape), int(c[k]) == COLOURS.index(p.colour)
+            self.n += 1
+            self.shape += ok_s
+            self.colour += ok_c
+            self.per_prompt.setdefault(p.caption(), []).append(int(ok_s and ok_c))
+            if p.mark:
+                self.marked += 1
+                self.mark += int(m[k]) == COLOURS.index(p.mark) + 1
+            else:
+                self.plain_colour += ok_c
+
+    def summary(self) -> dict:
+        return {"shape_acc": self.shape / self.n, "colour_acc": self.colour / self.n,
+                "colour_acc_plain_prompts": self.plain_colour / max(self.n - self.marked, 1),
+                "mark_acc_single_view": self.mark / max(self.marked, 1)}
+
+
+def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk=192):
+    """The evaluator's verdicts on n samples per prompt, and on true renders of the same cameras (the
+    ceiling the evaluator allows: one view of a marked object does not always show its colour and mark)."""
     g = torch.Generator().manual_seed(seed)
+    g_true = torch.Generator().manual_seed(seed + 100)  # lights and backgrounds of the true renders, apart from the sampler's stream
     flat = [p for p in prompts for _ in range(n)]
-    shape_ok = colour_ok = mark_ok = plain_colour_ok = 0
-    per_prompt: dict[str, list[int]] = {}
+    samples, truth = _Tally(), _Tally()
     for i in range(0, len(flat), chunk):
         ps = flat[i : i + chunk]
         ps_v, cams = cameras_for_prompts(ps, g)
-        imgs = ddim_sample(model, ps_v, cams, guidance=guidance, steps=steps, generator=g)
-        s, c, m = judge_batch(evaluator, imgs)
-        for k, p in enumerate(ps):
-            ok_s = int(s[k]) == SHAPES.index(p.shape)
-            ok_c = int(c[k]) == COLOURS.index(p.colour)
-            shape_ok += ok_s
-            colour_ok += ok_c
-            per_prompt.setdefault(p.caption(), []).append(int(ok_s and ok_c))
-            if p.mark:
-                mark_ok += int(m[k]) == COLOURS.index(p.mark) + 1
-            else:
-                plain_colour_ok += ok_c
-    total = len(flat)
-    marked = sum(1 for p in flat if p.mark)
-    worst = sorted(((sum(v) / len(v), k) for k, v in per_prompt.items()))[:5]
-    # One view of a marked object often shows mostly its mark, so its body colour is ambiguous even
-    # on true renders (the evaluator names it right in about 90% of them): colour is also given over plain prompts.
-    return {"samples": total, "shape_acc": shape_ok / total, "colour_acc": colour_ok / total,
-            "colour_acc_plain_prompts": plain_colour_ok / max(total - marked, 1),
-            "mark_acc_single_view": mark_ok / max(marked, 1), "worst_prompts": [(k, round(a, 3)) for a, k in worst]}
+        samples.add(evaluator, ddim_sample(model, ps_v, cams, guidance=guidance, steps=steps, generator=g), ps)
+        truth.add(evaluator, _true_renders(ps, cams, g_true), ps)
+    worst = sorted(((sum(v) / len(v), k) for k, v in samples.per_prompt.items()))[:5]
+    return {"samples": len(flat), **samples.summary(), "worst_prompts": [(k, round(a, 3)) for a, k in worst],
+            "true_renders": truth.summary()}
 
 
 @functools.lru_cache(maxsize=1)
