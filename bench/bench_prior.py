@@ -96,6 +96,22 @@ def _true_renders(prompts, cams, generator):
     return torch.from_numpy(np.ascontiguousarray(im[..., :3].transpose(0, 3, 1, 2)))
 
 
+def evaluator_on_ground_truth():
+    """The evaluator's four-view verdict (the one stage results get) on the ground-truth mesh of every
+    plain and marked prompt, held-out ones included: the share named right, overall and held out."""
+    from meshfusion.eval.evaluator import judge, load_evaluator
+    from meshfusion.eval.metrics import four_view_images
+    from meshfusion.toyworld.shapes import ground_truth_mesh
+    from meshfusion.toyworld.world import marked_prompts, plain_prompts
+
+    evaluator, out = load_evaluator(), {}
+    prompts = plain_prompts() + marked_prompts()
+    verdicts = [(p, judge(evaluator, four_view_images(ground_truth_mesh(p)))) for p in prompts]
+    for name, sel in (("all", verdicts), ("held_out", [v for v in verdicts if v[0] in HELD_OUT]), ("marked", [v for v in verdicts if v[0].mark])):
+        out[name] = {"prompts": len(sel), **{f"{k}_acc": sum(j[k] == getattr(p, k) for p, j in sel) / len(sel) for k in ("shape", "colour", "mark")}}
+    return {"evaluator_four_views_ground_truth": out}
+
+
 def red_share(images):
     """Share of pixels that are red: red channel above 0.25 and over twice green and blue (shading keeps the hue)."""
     r, g, b = images[:, 0], images[:, 1], images[:, 2]
@@ -192,6 +208,7 @@ def main():
                                             args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
         "view_word": view_word_effect(model, guidance=args.guidance),
+        **evaluator_on_ground_truth(),
         **silhouette_bias(model),
         **sds_speeds(args.weights),
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,

@@ -195,3 +195,17 @@ def test_the_evaluator_loads_with_its_colour_branchs_width(tmp_path):
     with torch.no_grad():
         for a, b in zip(model(x), loaded(x)):
             torch.testing.assert_close(a, b)
+
+
+@pytest.mark.parametrize("caption, mark", [("a white cube with a red front", "red"), ("a white cube", None),
+                                           ("a blue sphere with a yellow front", "yellow"), ("a green cube", None)])
+def test_the_four_view_verdict_credits_a_mark_only_one_view_sees(caption, mark):
+    """Only the front preview view sees a marked cube's mark; the multi-view verdict must still name it
+    (summing the views' log-probabilities alone said "no mark"), and must not invent one on a plain object."""
+    from meshfusion.eval.evaluator import judge, load_evaluator
+    from meshfusion.eval.metrics import four_view_images
+    from meshfusion.prompt import parse_toy_prompt
+    from meshfusion.toyworld.shapes import ground_truth_mesh
+
+    p = parse_toy_prompt(caption)
+    assert judge(load_evaluator(), four_view_images(ground_truth_mesh(p))) == {"shape": p.shape, "colour": p.colour, "mark": mark}

@@ -66,10 +66,38 @@ class ToyEvaluator(nn.Module):
         return self.shape_head(fs), self.colour_head(fc), self.mark_head(fc)
 
 
-def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True) -> torch.Tensor:
-    """Sum over views of log p(prompt | view): images [V, 3, H, W] of one object → scores [P] for each prompt."""
+MARKED_SHARE_IN_TRAINING = 1 / 6
+"""The share of marked objects among the evaluator's training images (a cube or sphere marked with probability 0.5)."""
+
+
+MARK_PRIOR_WEIGHT = 0.5
+"""The share of the naive-Bayes prior correction that multi_view_log_probs applies to the mark."""
+
+
+def mark_log_prior() -> torch.Tensor:
+    """log p(mark) [8] over the evaluator's training labels: no mark, or one of the 7 colours (uniform)."""
+    p = torch.full((len(COLOURS) + 1,), MARKED_SHARE_IN_TRAINING / len(COLOURS))
+    p[0] = 1 - MARKED_SHARE_IN_TRAINING
+    return p.log()
+
+
+def multi_view_log_probs(model: ToyEvaluator, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """log p(shape | views) [6], p(colour | views) [7], p(mark | views) [8] up to constants, for views [V, 3, H, W] of one object.
+
+    Independent views would combine as Σ_v log p(y | view v) − (V − 1) log p(y) (naive Bayes). Shape and
+    colour were uniform in training, so only the mark's prior matters: without it, a marked cube's
+    back and side views, which cannot see the mark, outvote its front view and "no mark" wins. Views of
+    one object overlap, so half of the correction is applied (MARK_PRIOR_WEIGHT). On the four preview
+    views of the 126 ground-truth objects the mark was named right in 83% with no correction, 93% with
+    the full one (plain cubes gained marks) and 96% with half (every plain object unmarked)."""
     with torch.no_grad():
-        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images))  # [6], [7], [8]
+        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images))
+    return s, c, m - MARK_PRIOR_WEIGHT * (images.shape[0] - 1) * mark_log_prior()
+
+
+def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True) -> torch.Tensor:
+    """Multi-view log-probability of each prompt: images [V, 3, H, W] of one object → scores [P] for each prompt."""
+    s, c, m = multi_view_log_probs(model, images)  # [6], [7], [8]
     scores = []
     for p in prompts:
         v = s[SHAPES.index(p.shape)]
@@ -83,8 +111,7 @@ def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[T
 
 def judge(model: ToyEvaluator, images: torch.Tensor) -> dict:
     """The evaluator's verdict on views [V, 3, H, W] of one object: shape, colour, mark (or None)."""
-    with torch.no_grad():
-        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images))
+    s, c, m = multi_view_log_probs(model, images)
     mk = int(m.argmax())
     return {"shape": SHAPES[int(s.argmax())], "colour": COLOURS[int(c.argmax())], "mark": COLOURS[mk - 1] if mk else None}
 
