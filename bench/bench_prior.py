@@ -118,15 +118,23 @@ def red_share(images):
     return float(((r > 0.25) & (r > 2 * g) & (r > 2 * b)).float().mean())
 
 
-def view_word_effect(model, n=32, steps=20, guidance=7.5):
-    """Red pixels in 'a white cube with a red front' by view word: samples, and true renders of the same cameras."""
-    out = {}
+def view_word_effect(model, evaluator, n=32, steps=20, guidance=7.5):
+    """'a white cube with a red front' by view word, in samples and in true renders of the same cameras:
+    the share of red pixels, and the share of images the evaluator judges to have a red mark."""
+    from meshfusion.toyworld.world import COLOURS
+
+    def judged_red_mark(images):
+        return round(float((judge_batch(evaluator, images)[2] == COLOURS.index("red") + 1).float().mean()), 4)
+
+    pixels, judged = {}, {}
     for view in ("front", "side", "back", "overhead"):
         g = torch.Generator().manual_seed(1)
         ps, cams = cameras_for_prompts([ToyPrompt("cube", "white", "red", view)] * n, g)
         imgs = ddim_sample(model, ps, cams, guidance=guidance, steps=steps, generator=g)
-        out[view] = {"samples": round(red_share(imgs), 4), "true_renders": round(red_share(_true_renders(ps, cams, g)), 4)}
-    return {"red_pixel_share": out}
+        truth = _true_renders(ps, cams, g)
+        pixels[view] = {"samples": round(red_share(imgs), 4), "true_renders": round(red_share(truth), 4)}
+        judged[view] = {"samples": judged_red_mark(imgs), "true_renders": judged_red_mark(truth)}
+    return {"red_pixel_share": pixels, "judged_red_mark": judged}
 
 
 def silhouette_bias(model, n=48, steps=20, guidances=(7.5, 20.0)):
@@ -207,7 +215,7 @@ def main():
         "training_prompts": sample_accuracy(model, evaluator, [p for p in training_prompts() if not (args.plain_only and p.mark)],
                                             args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
-        "view_word": view_word_effect(model, guidance=args.guidance),
+        "view_word": view_word_effect(model, evaluator, guidance=args.guidance),
         **evaluator_on_ground_truth(),
         **silhouette_bias(model),
         **sds_speeds(args.weights),
