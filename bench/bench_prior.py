@@ -36,11 +36,14 @@ class _Tally:
         self.n = self.marked = self.shape = self.colour = self.plain_colour = self.mark = 0
         self.per_prompt: dict[str, list[int]] = {}
 
-    def add(self, evaluator, images, prompts):
+    def add(self, evaluator, images, prompts, keep=None) -> list[bool]:
+        """Tally the verdicts on images of prompts (only where ``keep``); returns whether each colour was named right."""
         from meshfusion.toyworld.world import COLOURS, SHAPES
 
         s, c, m = judge_batch(evaluator, images)
         for k, p in enumerate(prompts):
+            if keep is not None and not keep[k]:
+                continue
             ok_s, ok_c = int(s[k]) == SHAPES.index(p.shape), int(c[k]) == COLOURS.index(p.colour)
             self.n += 1
             self.shape += ok_s
@@ -51,6 +54,7 @@ class _Tally:
                 self.mark += int(m[k]) == COLOURS.index(p.mark) + 1
             else:
                 self.plain_colour += ok_c
+        return [int(c[k]) == COLOURS.index(p.colour) for k, p in enumerate(prompts)]
 
     def summary(self) -> dict:
         return {"shape_acc": self.shape / self.n, "colour_acc": self.colour / self.n,
@@ -64,15 +68,19 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
     g = torch.Generator().manual_seed(seed)
     g_true = torch.Generator().manual_seed(seed + 100)  # lights and backgrounds of the true renders, apart from the sampler's stream
     flat = [p for p in prompts for _ in range(n)]
-    samples, truth = _Tally(), _Tally()
+    samples, truth, where_truth_right = _Tally(), _Tally(), _Tally()
     for i in range(0, len(flat), chunk):
         ps = flat[i : i + chunk]
         ps_v, cams = cameras_for_prompts(ps, g)
-        samples.add(evaluator, ddim_sample(model, ps_v, cams, guidance=guidance, steps=steps, generator=g), ps)
-        truth.add(evaluator, _true_renders(ps, cams, g_true), ps)
+        images = ddim_sample(model, ps_v, cams, guidance=guidance, steps=steps, generator=g)
+        samples.add(evaluator, images, ps)
+        truth_colour_right = truth.add(evaluator, _true_renders(ps, cams, g_true), ps)
+        where_truth_right.add(evaluator, images, ps, keep=truth_colour_right)
     worst = sorted(((sum(v) / len(v), k) for k, v in samples.per_prompt.items()))[:5]
     return {"samples": len(flat), **samples.summary(), "worst_prompts": [(k, round(a, 3)) for a, k in worst],
-            "true_renders": truth.summary()}
+            "true_renders": truth.summary(),
+            # the samples whose camera shows the true object's colour to the evaluator
+            "where_true_render_colour_right": {"samples": where_truth_right.n, **where_truth_right.summary()}}
 
 
 @functools.lru_cache(maxsize=1)
