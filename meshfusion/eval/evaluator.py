@@ -67,7 +67,8 @@ class ToyEvaluator(nn.Module):
 
 
 MARKED_SHARE_IN_TRAINING = 1 / 6
-"""The share of marked objects among the evaluator's training images (a cube or sphere marked with probability 0.5)."""
+"""The share of marked objects among the shipped evaluator's training images (a cube or sphere marked with
+probability 0.5; an evaluator trained with another ``--marked-share`` has another prior)."""
 
 
 MARK_PRIOR_WEIGHT = 0.5
