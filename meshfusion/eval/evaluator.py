@@ -162,14 +162,17 @@ def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, w
     x = torch.from_numpy(imgs[..., :3]).permute(0, 3, 1, 2).contiguous()
     if not with_mark_pixels:
         return x, torch.tensor(tex)
-    mark, body = mark_and_body_pixels(renderer, items, cams, lights, bgs)
+    # The colour rows of imgs are the marked renders already; the textureless rows' counts are never used.
+    mark, body = mark_and_body_pixels(renderer, items, cams, lights, bgs, marked=imgs)
     return x, torch.tensor(tex), mark, body
 
 
-def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds) -> tuple[torch.Tensor, torch.Tensor]:
+def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds, marked: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Visible pixels of each object's mark and of the rest of it, [B] each, for items = [(shape, colour, mark)]:
-    the mark is where the render differs from a render of the same object without it."""
-    marked = renderer.render(items, cameras, light_dirs, backgrounds)
+    the mark is where the render (``marked`` [B, H, W, 4] when already made) differs from a render of
+    the same object without it."""
+    if marked is None:
+        marked = renderer.render(items, cameras, light_dirs, backgrounds)
     plain = renderer.render([(shape, colour, None) for shape, colour, _ in items], cameras, light_dirs, backgrounds)
     mark = (np.abs(marked[..., :3] - plain[..., :3]).max(-1) > 0.02).sum((1, 2))
     body = (marked[..., 3] > 0.5).sum((1, 2)) - mark

@@ -70,12 +70,25 @@ def prompt_tokens(prompts: list[ToyPrompt | None]) -> torch.Tensor:
     return torch.tensor(rows, dtype=torch.long)
 
 
+DISTANCE_CENTRE, DISTANCE_SCALE = 2.3, 0.3
+"""camera_features normalises the camera distance as (distance − centre) / scale."""
+
+
 def camera_features(azimuth_deg: torch.Tensor, elevation_deg: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
     """Continuous camera condition [B, 6]: sin/cos azimuth, sin/cos elevation, normalised distance, present=1."""
     az, el = torch.deg2rad(azimuth_deg), torch.deg2rad(elevation_deg)
     return torch.stack(
-        [torch.sin(az), torch.cos(az), torch.sin(el), torch.cos(el), (distance - 2.3) / 0.3, torch.ones_like(az)], dim=-1
+        [torch.sin(az), torch.cos(az), torch.sin(el), torch.cos(el), (distance - DISTANCE_CENTRE) / DISTANCE_SCALE, torch.ones_like(az)], dim=-1
     ).float()
+
+
+def cameras_from_features(camera: torch.Tensor):
+    """The cameras that camera_features [B, 6] encodes (on the CPU; a dropped camera decodes to some camera)."""
+    from meshfusion.cameras import Cameras
+
+    c = camera.detach().float().cpu()
+    return Cameras(torch.rad2deg(torch.atan2(c[:, 0], c[:, 1])), torch.rad2deg(torch.atan2(c[:, 2], c[:, 3])),
+                   DISTANCE_CENTRE + DISTANCE_SCALE * c[:, 4])
 
 
 class ToyTextEncoder(nn.Module):
@@ -103,12 +116,9 @@ def camera_ray_map(camera: torch.Tensor, size: int) -> torch.Tensor:
     The features are decoded back to cameras and their ``Cameras.rays`` are used. A dropped camera
     (all features 0) gives a zero map.
     """
-    from meshfusion.cameras import Cameras
-
-    c = camera.detach().float().cpu()
-    cams = Cameras(torch.rad2deg(torch.atan2(c[:, 0], c[:, 1])), torch.rad2deg(torch.atan2(c[:, 2], c[:, 3])), 2.3 + 0.3 * c[:, 4])
-    _, dirs = cams.rays(size)  # [B, H, W, 3]
-    return (dirs.permute(0, 3, 1, 2) * c[:, 5].view(-1, 1, 1, 1)).to(camera.device)
+    _, dirs = cameras_from_features(camera).rays(size)  # [B, H, W, 3]
+    present = camera[:, 5].detach().float().cpu().view(-1, 1, 1, 1)
+    return (dirs.permute(0, 3, 1, 2) * present).to(camera.device)
 
 
 class ToyDiffusionModel(nn.Module):
