@@ -83,7 +83,9 @@ class Stage1Config:
     dark_background_fraction: float = 0.3
     """For this fraction of the steps from the start, backgrounds are capped at 0.4 grey, so a white object stands out from them while its shape forms; later steps use the full range."""
     lambda_opacity: float = 0.3
-    """Weight of the opacity sparsity loss."""
+    """Weight of the opacity sparsity loss (at the first step)."""
+    lambda_opacity_final: float | None = None
+    """Weight of the opacity sparsity loss at the last step, reached by linear annealing from lambda_opacity (null: constant)."""
     lambda_entropy: float = 0.3
     """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1)."""
     lambda_orientation: float = 0.05

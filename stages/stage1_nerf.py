@@ -66,12 +66,18 @@ class CoarseNeRFStage:
         hi = self.cfg.t_max + (self.cfg.t_max_final - self.cfg.t_max) * frac
         return self.cfg.t_min, max(hi, self.cfg.t_min + 0.01)
 
-    def _guidance(self, step: int) -> float:
-        end = self.cfg.guidance_scale_final
+    def _annealed(self, step: int, start: float, end: float | None) -> float:
+        """start at the first step, linearly to end at the last (end None: start throughout)."""
         if end is None:
-            return self.cfg.guidance_scale
+            return start
         frac = step / max(self.total_steps - 1, 1)
-        return self.cfg.guidance_scale + (end - self.cfg.guidance_scale) * frac
+        return start + (end - start) * frac
+
+    def _guidance(self, step: int) -> float:
+        return self._annealed(step, self.cfg.guidance_scale, self.cfg.guidance_scale_final)
+
+    def _opacity_weight(self, step: int) -> float:
+        return self._annealed(step, self.cfg.lambda_opacity, self.cfg.lambda_opacity_final)
 
     def _background_max(self, step: int) -> float:
         if step < self.cfg.dark_background_fraction * self.total_steps:
@@ -128,7 +134,7 @@ class CoarseNeRFStage:
         pixels = float(cfg.resolution**2)
         reg = {"opacity": opacity_loss(out["alpha"]), "entropy": entropy_loss(out["alpha"]), "tv": density_tv_loss(self.field)}
         ramp = min(1.0, step / max(0.5 * self.total_steps, 1))  # entropy ramps in: early on, soft alpha lets shape move
-        loss = loss + pixels * (cfg.lambda_opacity * reg["opacity"] + ramp * cfg.lambda_entropy * reg["entropy"])
+        loss = loss + pixels * (self._opacity_weight(step) * reg["opacity"] + ramp * cfg.lambda_entropy * reg["entropy"])
         loss = loss + cfg.lambda_tv * reg["tv"]
         if cfg.lambda_orientation > 0 and "sample_normals" in out:
             reg["orientation"] = orientation_loss(out)

@@ -209,3 +209,13 @@ def test_the_four_view_verdict_credits_a_mark_only_one_view_sees(caption, mark):
 
     p = parse_toy_prompt(caption)
     assert judge(load_evaluator(), four_view_images(ground_truth_mesh(p))) == {"shape": p.shape, "colour": p.colour, "mark": mark}
+
+
+def test_volumetric_iou_of_a_mesh_manifold3d_rejects_is_none():
+    # the marked cube's ground truth: its front face has vertices of its own (for the mark's colour),
+    # so its edges are open there; manifold3d 4 raises on it, earlier versions return a status
+    from meshfusion.mesh.manifold import to_manifold
+
+    split = ground_truth_mesh(ToyPrompt("cube", "white", mark="red"))
+    assert to_manifold(split.vertices, split.faces) == (None, "NotManifold")
+    assert metrics.volumetric_iou(split, trimesh.creation.box((0.8, 0.8, 0.8))) is None

@@ -54,12 +54,11 @@ def _face_normals(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 def volumetric_iou(a, b) -> float | None:
     """Exact volumetric IoU of two closed meshes: manifold3d's intersection and union volumes.
     None when either mesh is not a valid manifold (no inside to measure)."""
-    import manifold3d as m3
+    from meshfusion.mesh.manifold import to_manifold
 
     def solid(m):
-        man = m3.Manifold(m3.Mesh64(vert_properties=np.array(m.vertices, dtype=np.float64, order="C"),
-                                    tri_verts=np.array(m.faces, dtype=np.uint64, order="C")))
-        return man if str(man.status()).endswith("NoError") and man.volume() > 0 else None
+        man, _ = to_manifold(m.vertices, m.faces)
+        return man if man is not None and man.volume() > 0 else None
 
     sa, sb = solid(a), solid(b)
     if sa is None or sb is None:

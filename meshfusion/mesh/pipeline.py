@@ -46,13 +46,6 @@ def _vertex_colors(mesh) -> np.ndarray | None:
     return c.astype(np.uint8)
 
 
-def _to_manifold(v: np.ndarray, f: np.ndarray):
-    import manifold3d as m3
-
-    mesh = m3.Mesh64(vert_properties=np.array(v, dtype=np.float64, order="C"), tri_verts=np.array(f, dtype=np.uint64, order="C"))
-    return m3.Manifold(mesh)
-
-
 def _from_manifold(man) -> tuple[np.ndarray, np.ndarray]:
     m = man.to_mesh64()
     return np.asarray(m.vert_properties, dtype=np.float64)[:, :3], np.asarray(m.tri_verts, dtype=np.int64)
@@ -78,9 +71,10 @@ def manifold_round_trip(v: np.ndarray, f: np.ndarray, union: bool) -> tuple[np.n
     """manifold3d validation (+ union of the components when they may overlap)."""
     import manifold3d as m3
 
-    man = _to_manifold(v, f)
-    status = str(man.status()).split(".")[-1]
-    if status != "NoError":
+    from meshfusion.mesh.manifold import status_name, to_manifold
+
+    man, status = to_manifold(v, f)
+    if man is None:
         return v, f, status
     if union:
         parts = man.decompose()
@@ -89,7 +83,7 @@ def manifold_round_trip(v: np.ndarray, f: np.ndarray, union: bool) -> tuple[np.n
     if man.is_empty():
         return v, f, "Empty"
     nv, nf = _from_manifold(man)
-    return nv, nf, str(man.status()).split(".")[-1]
+    return nv, nf, status_name(man)
 
 
 def _boxes_overlap(v, f, label, n_comp) -> bool:

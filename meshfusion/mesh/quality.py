@@ -42,16 +42,13 @@ def aspect_ratios(v: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 
 def _manifold3d_status(v: np.ndarray, f: np.ndarray) -> tuple[str, int | None]:
-    import manifold3d as m3
+    from meshfusion.mesh.manifold import to_manifold
 
     try:
-        man = m3.Manifold(
-            m3.Mesh64(vert_properties=np.array(v, dtype=np.float64, order="C"), tri_verts=np.array(f, dtype=np.uint64, order="C"))
-        )
+        man, status = to_manifold(v, f)
     except Exception as e:  # noqa: BLE001
         return f"error: {type(e).__name__}", None
-    status = str(man.status()).split(".")[-1]
-    return status, (int(man.genus()) if status == "NoError" else None)
+    return status, (int(man.genus()) if man is not None else None)
 
 
 def quality_report(mesh, reference=None, n_samples: int = 50000, check_self_intersections: bool = True) -> dict:
