@@ -83,7 +83,6 @@ def test_guidance_scale_anneals_to_its_final_value(final, expected):
     assert [stage._guidance(step) for step in range(5)] == pytest.approx(expected)
 
 
-
 @pytest.mark.parametrize("final, expected", [
     (None, [0.3] * 5),  # constant by default
     (0.1, [0.3, 0.25, 0.2, 0.15, 0.1]),  # linear from the first step to the last
@@ -95,6 +94,7 @@ def test_opacity_weight_anneals_to_its_final_value(final, expected):
     stage = object.__new__(CoarseNeRFStage)
     stage.cfg, stage.total_steps = Stage1Config(lambda_opacity=0.3, lambda_opacity_final=final), 5
     assert [stage._opacity_weight(step) for step in range(5)] == pytest.approx(expected)
+
 
 def test_marked_prompt_starts_without_its_mark():
     from meshfusion.config import Stage1Config

@@ -1,8 +1,10 @@
 """One way into manifold3d for every caller: arrays in, (Manifold or None, status name) out.
 
 manifold3d up to 3.x returns a Manifold whose status() names what is wrong with a non-manifold
-input; 4.0 raises ManifoldError instead, and its str(status) reads "No error", not "Error.NoError". Callers here only ever need the status, so both become
-the same answer: None and the status name ("NotManifold" where 4.0 raised).
+input; 4.0 raises ManifoldError instead, and str() of its status reads "No error", not
+"Error.NoError". Callers here only need the status, so both become the same answer: None and the
+status name ("NotManifold" where 4.0 raised). pyproject.toml holds manifold3d below 4 all the same:
+4.0 also simplifies differently, and the golden meshes are recorded with 3.x.
 """
 
 from __future__ import annotations
