@@ -70,30 +70,19 @@ def test_dark_backgrounds_only_while_the_shape_forms(fraction, cap, expected):
     assert [stage._background_max(step) for step in range(10)] == pytest.approx(expected)
 
 
-@pytest.mark.parametrize("final, expected", [
-    (None, [20.0] * 5),  # constant by default
-    (8.0, [20.0, 17.0, 14.0, 11.0, 8.0]),  # linear from the first step to the last
+@pytest.mark.parametrize("schedule, start_key, start, final, expected", [
+    ("_guidance", "guidance_scale", 20.0, None, [20.0] * 5),  # constant by default
+    ("_guidance", "guidance_scale", 20.0, 8.0, [20.0, 17.0, 14.0, 11.0, 8.0]),  # linear, first step to last
+    ("_opacity_weight", "lambda_opacity", 0.3, None, [0.3] * 5),
+    ("_opacity_weight", "lambda_opacity", 0.3, 0.1, [0.3, 0.25, 0.2, 0.15, 0.1]),
 ])
-def test_guidance_scale_anneals_to_its_final_value(final, expected):
+def test_annealed_settings_reach_their_final_value(schedule, start_key, start, final, expected):
     from meshfusion.config import Stage1Config
     from stages.stage1_nerf import CoarseNeRFStage
 
     stage = object.__new__(CoarseNeRFStage)
-    stage.cfg, stage.total_steps = Stage1Config(guidance_scale=20.0, guidance_scale_final=final), 5
-    assert [stage._guidance(step) for step in range(5)] == pytest.approx(expected)
-
-
-@pytest.mark.parametrize("final, expected", [
-    (None, [0.3] * 5),  # constant by default
-    (0.1, [0.3, 0.25, 0.2, 0.15, 0.1]),  # linear from the first step to the last
-])
-def test_opacity_weight_anneals_to_its_final_value(final, expected):
-    from meshfusion.config import Stage1Config
-    from stages.stage1_nerf import CoarseNeRFStage
-
-    stage = object.__new__(CoarseNeRFStage)
-    stage.cfg, stage.total_steps = Stage1Config(lambda_opacity=0.3, lambda_opacity_final=final), 5
-    assert [stage._opacity_weight(step) for step in range(5)] == pytest.approx(expected)
+    stage.cfg, stage.total_steps = Stage1Config(**{start_key: start, f"{start_key}_final": final}), 5
+    assert [getattr(stage, schedule)(step) for step in range(5)] == pytest.approx(expected)
 
 
 def test_marked_prompt_starts_without_its_mark():
