@@ -82,10 +82,14 @@ class Stage1Config:
     """Brightest grey of the random backgrounds, drawn from U[0.25, background_max] (toyworld.md's range is 1.0). Darker backgrounds help white objects start from a light blob (docs/stage1_experiments.md)."""
     dark_background_fraction: float = 0.3
     """For this fraction of the steps from the start, backgrounds are capped at 0.4 grey, so a white object stands out from them while its shape forms; later steps use the full range."""
-    lambda_opacity: float = 0.3
-    """Weight of the opacity sparsity loss (at the first step)."""
+    lambda_opacity: float = 0.1
+    """Weight of the opacity sparsity loss (at the first step). Light, so thin parts (a torus's tube) are not eroded; the frame-fill cap bounds bulky objects instead."""
     lambda_opacity_final: float | None = None
     """Weight of the opacity sparsity loss at the last step, reached by linear annealing from lambda_opacity (null: constant)."""
+    lambda_frame_fill: float = 1.0
+    """Weight of the frame-fill cap: a penalty on the batch's mean silhouette area (scaled to distance 2.3) above frame_fill_max; 0 turns it off."""
+    frame_fill_max: float = 0.36
+    """The frame-fill cap (0..1). The toy world's largest object, the cube, fills 0.37 of a 32² view from distance 2.3 on average (0.33 hollowed the cube out)."""
     lambda_entropy: float = 0.3
     """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1)."""
     lambda_orientation: float = 0.05

@@ -110,7 +110,8 @@ class CoarseNeRFStage:
 
     def step(self, step: int) -> dict[str, float]:
         from meshfusion.cameras import light_directions, sample_cameras
-        from meshfusion.render.volume import density_tv_loss, entropy_loss, opacity_loss, orientation_loss, render
+        from meshfusion.render.volume import (density_tv_loss, entropy_loss, frame_fill_excess_loss, opacity_loss,
+                                             orientation_loss, render)
 
         cfg, gen = self.cfg, self.ctx.generator
         self._maybe_grow(step)
@@ -136,6 +137,9 @@ class CoarseNeRFStage:
         ramp = min(1.0, step / max(0.5 * self.total_steps, 1))  # entropy ramps in: early on, soft alpha lets shape move
         loss = loss + pixels * (self._opacity_weight(step) * reg["opacity"] + ramp * cfg.lambda_entropy * reg["entropy"])
         loss = loss + cfg.lambda_tv * reg["tv"]
+        if cfg.lambda_frame_fill > 0:
+            reg["frame_fill"] = frame_fill_excess_loss(out["alpha"], cams.distance, cfg.frame_fill_max)
+            loss = loss + pixels * cfg.lambda_frame_fill * reg["frame_fill"]
         if cfg.lambda_orientation > 0 and "sample_normals" in out:
             reg["orientation"] = orientation_loss(out)
             loss = loss + pixels * cfg.lambda_orientation * reg["orientation"]

@@ -11,6 +11,7 @@ from meshfusion.cameras import Cameras, four_views
 from meshfusion.fields.voxel_field import VoxelField, VoxelFieldConfig, sphere_density
 from meshfusion.render.volume import (
     composite_weights,
+    frame_fill_excess_loss,
     density_tv_loss,
     entropy_loss,
     opacity_loss,
@@ -286,3 +287,18 @@ def test_alpha_regularisers_known_values():
     with torch.no_grad():
         field.density[0, 0] = torch.arange(5.0)[None, None, :].expand(5, 5, 5)  # +1 per step along x
     assert density_tv_loss(field).item() == pytest.approx(1.0 / 3.0)
+
+
+def test_frame_fill_cap_costs_nothing_below_it_and_scales_with_distance_squared():
+    # Two 4x4 views, one half covered, one empty: mean fill 0.25 at the reference distance.
+    alpha = torch.zeros(2, 4, 4)
+    alpha[0, :2] = 1.0
+    alpha.requires_grad_(True)
+    near = torch.tensor([2.3, 2.3])
+    below = frame_fill_excess_loss(alpha, near, max_fill=0.3)
+    below.backward()
+    assert below.item() == 0.0 and alpha.grad.abs().sum().item() == 0.0  # no erosion below the cap
+    assert frame_fill_excess_loss(alpha, near, max_fill=0.2).item() == pytest.approx(0.05)
+    # From twice the distance the same image means four times the area: fills 2.0 and 0 -> mean 1.0.
+    far = torch.tensor([4.6, 4.6])
+    assert frame_fill_excess_loss(alpha, far, max_fill=0.4).item() == pytest.approx(0.6)

@@ -325,6 +325,19 @@ def opacity_loss(alpha: torch.Tensor) -> torch.Tensor:
     return (alpha.square() + 0.01).sqrt().mean()
 
 
+def frame_fill_excess_loss(alpha: torch.Tensor, distance: torch.Tensor, max_fill: float, reference_distance: float = 2.3) -> torch.Tensor:
+    """How far the batch's mean silhouette area exceeds ``max_fill``: relu(mean_b c_b − max), 0 below it.
+
+    alpha: [B, H, W] accumulated alpha; distance: [B] camera distances. c_b is the mean α of
+    view b scaled by (distance_b / reference_distance)², so it reads as the frame fill the object
+    would have from the reference distance (an object's image area falls as 1/distance²).
+    Unlike the opacity penalty it costs nothing for objects below the cap, so it bounds an
+    object's size without eroding thin parts.
+    """
+    fill = alpha.flatten(1).mean(1) * (distance.to(alpha) / reference_distance).square()  # [B]
+    return torch.relu(fill.mean() - max_fill)
+
+
 def entropy_loss(alpha: torch.Tensor, eps: float = 1e-3) -> torch.Tensor:
     """Binary entropy of the accumulated alpha, mean over pixels: pushes α towards 0 or 1."""
     a = alpha.clamp(eps, 1.0 - eps)
