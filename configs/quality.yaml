@@ -1,6 +1,8 @@
-# Quality preset: 8 cameras per stage-1 step and a finer tet grid; several minutes on a CPU.
-stage1:
-  views_per_step: 8
+# Quality preset: default's stage 1, then a longer stage 2 with 8 cameras per step on a finer tet
+# grid and a tighter stage-3 bound; several minutes on a CPU. Stage 1 used 8 cameras per step
+# until the twelfth session; with the frame-fill cap that gained nothing over default's 4 (9 bench
+# prompts: 0.0340 against 0.0302, the orange pyramid 0.058 with holes) at twice the time, so
+# quality 1+2+3 fell off the Pareto front (docs/bench_presets.md).
 stage2:
   steps: 200
   views_per_step: 8

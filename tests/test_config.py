@@ -56,7 +56,8 @@ def test_presets():
         return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)
 
     assert all(f < d for f, d in zip(work(fast), work(default)) if f != d) and work(fast) != work(default)
-    assert all(q > d for q, d in zip(work(quality), work(default))), "quality costs more than default in every stage"
+    assert all(q >= d for q, d in zip(work(quality), work(default))) and work(quality) != work(default), \
+        "quality costs at least as much as default in every stage, and more in some"
     for path in CONFIGS_DIR.glob("*.yaml"):
         assert len(path.read_text().splitlines()) < 40, f"{path.name} should be a short override file"
         config_from_dict(yaml.safe_load(path.read_text()) or {}, str(path))  # every preset validates
