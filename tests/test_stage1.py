@@ -56,6 +56,19 @@ def test_stage1_is_deterministic(tmp_path, prior_env):
         torch.testing.assert_close(ta[k], tb[k], rtol=0, atol=1e-6)
 
 
+def test_frame_fill_cap_lowers_the_density_of_a_field_that_fills_the_frame(tmp_path, prior_env):
+    # The same 12 steps from a dense blob, with the cap off and with a cap of 0 (it then acts on every view).
+    dense = ("--set", "stage1.blob_density=5", "--set", "stage1.lambda_opacity=0")
+    assert run(tmp_path, prior_env, *dense, "--set", "stage1.lambda_frame_fill=0", out="free").returncode == 0
+    assert run(tmp_path, prior_env, *dense, "--set", "stage1.lambda_frame_fill=5", "--set", "stage1.frame_fill_max=0",
+               out="capped").returncode == 0
+    from meshfusion.checkpoint import load_checkpoint
+
+    free, _ = load_checkpoint(tmp_path / "free/stage1/field.safetensors")
+    capped, _ = load_checkpoint(tmp_path / "capped/stage1/field.safetensors")
+    assert capped["density"].mean() < free["density"].mean() - 0.1
+
+
 @pytest.mark.parametrize("fraction, cap, expected", [
     (0.3, 1.0, [0.4] * 3 + [1.0] * 7),  # dark for the first 30% of 10 steps, then the full range
     (0.0, 1.0, [1.0] * 10),
