@@ -29,7 +29,7 @@ from typing import Literal, TypedDict
 
 import torch
 
-from meshfusion.cameras import Cameras
+from meshfusion.cameras import MEAN_DISTANCE, Cameras
 from meshfusion.fields.voxel_field import VoxelField, total_variation
 
 Shading = Literal["albedo", "lambertian", "textureless"]
@@ -325,7 +325,8 @@ def opacity_loss(alpha: torch.Tensor) -> torch.Tensor:
     return (alpha.square() + 0.01).sqrt().mean()
 
 
-def frame_fill_excess_loss(alpha: torch.Tensor, distance: torch.Tensor, max_fill: float, reference_distance: float = 2.3) -> torch.Tensor:
+def frame_fill_excess_loss(alpha: torch.Tensor, distance: torch.Tensor, max_fill: float,
+                           reference_distance: float = MEAN_DISTANCE) -> torch.Tensor:
     """How far the batch's mean silhouette area exceeds ``max_fill``: relu(mean_b c_b − max), 0 below it.
 
     alpha: [B, H, W] accumulated alpha; distance: [B] camera distances. c_b is the mean α of
