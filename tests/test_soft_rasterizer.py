@@ -11,6 +11,7 @@ from meshfusion.cameras import Cameras
 from meshfusion.render.soft_rasterizer import (
     SoftRasterSettings,
     SoftRasterizer,
+    edge_neighbours,
     soft_rasterize,
     soft_rasterize_reference,
 )
@@ -42,6 +43,102 @@ def test_binned_matches_dense_reference(aggregation, cull, sigma):
     torch.testing.assert_close(fast.image, ref.image, rtol=0, atol=1e-12)
     torch.testing.assert_close(fast.depth, ref.depth, rtol=0, atol=1e-10)
     assert torch.all((fast.mask >= 0) & (fast.mask <= 1))
+
+
+def octahedron(dtype=torch.float64):
+    """A closed octahedron (6 vertices, 8 counter-clockwise faces), slightly irregular so that no
+    edge projects onto a pixel centre by accident, with random per-vertex colours."""
+    verts = torch.tensor([[0.45, 0, 0], [-0.4, 0, 0], [0, 0.5, 0], [0, -0.42, 0], [0, 0, 0.47], [0, 0, -0.38]], dtype=dtype)
+    faces = torch.tensor([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+    colours = torch.rand(6, 3, generator=torch.Generator().manual_seed(2), dtype=dtype)
+    return verts, faces, colours
+
+
+@pytest.mark.parametrize("contour_only", [True, False])
+@pytest.mark.parametrize("cull", [False, True])
+def test_closed_mesh_binned_matches_dense_reference(contour_only, cull):
+    verts, faces, colours = octahedron()
+    s = SoftRasterSettings(image_size=16, sigma=3e-3, gamma=1e-2, cull_backfaces=cull, contour_only=contour_only)
+    fast = soft_rasterize(verts, faces, colours, CAMS, s, background=0.3)
+    ref = soft_rasterize_reference(verts, faces, colours, CAMS, s, background=0.3)
+    torch.testing.assert_close(fast.mask, ref.mask, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fast.image, ref.image, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fast.depth, ref.depth, rtol=0, atol=1e-10)
+
+
+def test_edge_neighbours_of_a_closed_an_open_and_a_non_manifold_mesh():
+    _, faces, _ = octahedron()
+    nbr = edge_neighbours(faces)
+    assert nbr.shape == (8, 3) and (nbr >= 0).all()
+    for f in range(8):
+        for k in range(3):
+            g = int(nbr[f, k])
+            edge = {int(faces[f, k]), int(faces[f, (k + 1) % 3])}
+            assert g != f and edge <= set(faces[g].tolist()), "the face across shares the edge"
+    assert edge_neighbours(torch.tensor([[0, 1, 2]])).tolist() == [[-1, -1, -1]]
+    # Three faces on edge (0, 1): non-manifold, so no neighbour there; edge (1, 2) of the first
+    # two is shared by exactly two.
+    fan = edge_neighbours(torch.tensor([[0, 1, 2], [1, 0, 3], [0, 1, 4], [2, 1, 5]]))
+    assert fan[:3, 0].tolist() == [-1, -1, -1]
+    assert fan[0, 1] == 3 and fan[3, 0] == 0
+
+
+def _square():
+    """Two triangles that make the square [-0.5, 0.5]² at z = 0 in clip space (identity camera),
+    counter-clockwise; their shared diagonal y = x runs through pixel centres of an 8 px image."""
+    verts = torch.tensor([[-0.5, -0.5, 0.0], [0.5, -0.5, 0.0], [0.5, 0.5, 0.0], [-0.5, 0.5, 0.0]], dtype=torch.float64)
+    return verts, torch.tensor([[0, 1, 2], [0, 2, 3]])
+
+
+@pytest.mark.parametrize("cull", [False, True])
+def test_no_seam_along_an_edge_two_front_faces_share(cull):
+    verts, faces = _square()
+    camera = torch.eye(4, dtype=torch.float64)  # clip = (x, y, 0, 1): NDC = world xy
+    diagonal = [(i, 7 - i) for i in range(2, 6)]  # rows from the top: y = 1 - (i + 0.5) / 4
+    literal = soft_rasterize(verts, faces, torch.ones(4, 1), camera,
+                             SoftRasterSettings(image_size=8, sigma=1e-3, cull_backfaces=cull, contour_only=False))
+    contour = soft_rasterize(verts, faces, torch.ones(4, 1), camera,
+                             SoftRasterSettings(image_size=8, sigma=1e-3, cull_backfaces=cull, contour_only=True))
+    for i, j in diagonal:
+        assert literal.mask[0, i, j].item() == pytest.approx(0.75, abs=1e-9), "SoftRas: D = 0.5 from both"
+        assert contour.mask[0, i, j].item() == pytest.approx(1.0, abs=1e-9)
+    # The outline stays soft, as in SoftRas: a pixel centre 0.125 (half a pixel) outside the left edge.
+    wide = [soft_rasterize(verts, faces, torch.ones(4, 1), camera,
+                           SoftRasterSettings(image_size=8, sigma=3e-2, cull_backfaces=cull, contour_only=c)).mask for c in (False, True)]
+    assert 0.2 < wide[1][0, 3, 1].item() < 0.5
+    torch.testing.assert_close(wide[1][0, 3, 1], wide[0][0, 3, 1])
+
+
+def test_a_dense_closed_mesh_is_opaque_inside_whatever_its_tessellation():
+    # 20k faces at 64 px: most pixel centres lie near some edge, so SoftRas's seams (A = 0.75 on a
+    # shared edge) make the interior part transparent; contour edges only leave it covered.
+    verts, faces = icosphere(0.5, 5)
+    cams = Cameras.from_lists([10.0, 130.0], [15.0, -30.0], [2.3, 2.3])
+    interior = None
+    means = {}
+    for contour_only in (False, True):
+        s = SoftRasterSettings(image_size=64, sigma=3e-5, cull_backfaces=True, contour_only=contour_only)
+        mask = soft_rasterize(verts, faces, torch.ones_like(verts), cams, s).mask
+        if interior is None:
+            hard = soft_rasterize(verts, faces, torch.ones_like(verts), cams, SoftRasterSettings(image_size=64, sigma=1e-9, cull_backfaces=True)).mask
+            interior = -torch.nn.functional.max_pool2d(-(hard > 0.5).float()[:, None], 3, 1, 1)[:, 0] > 0.5
+        means[contour_only] = mask[interior].mean().item()
+    assert interior.sum() > 1000
+    assert means[True] > 0.999
+    assert means[False] < 0.97
+
+
+def test_gradcheck_closed_mesh_contour_edges():
+    verts, faces, colours = octahedron()
+    s = SoftRasterSettings(image_size=8, sigma=2e-2, gamma=5e-2, cull_backfaces=True, contour_only=True)
+    cams = Cameras.from_lists([30.0], [20.0], [2.3])
+
+    def f(v, c):
+        out = soft_rasterize(v, faces, c, cams, s, background=0.5)
+        return out.image, out.mask, out.depth
+
+    assert torch.autograd.gradcheck(f, (verts.clone().requires_grad_(True), colours.clone().requires_grad_(True)),
+                                    eps=1e-6, atol=1e-5)
 
 
 def test_per_view_attributes_and_background_per_view():
@@ -94,9 +191,7 @@ def test_sphere_mask_area_matches_the_analytic_projection(cull):
     r, d, size = 0.5, 2.3, 64
     verts, faces = icosphere(r, 4)
     cams = Cameras.from_lists([0.0], [0.0], [d])
-    # Tiny sigma: SoftRas leaves a soft seam of width ~sqrt(sigma) along every edge (two faces at
-    # D = 0.5 give A = 0.75 there), which would bias the area with back faces culled.
-    s = SoftRasterSettings(image_size=size, sigma=1e-8, cull_backfaces=cull)
+    s = SoftRasterSettings(image_size=size, sigma=3e-6, cull_backfaces=cull)
     out = soft_rasterize(verts, faces, torch.ones_like(verts), cams, s)
     # A sphere seen from distance d subtends a cone of half-angle asin(r/d): a disc on the image
     # of radius tan(asin(r/d)) / tan(fov/2) in NDC.

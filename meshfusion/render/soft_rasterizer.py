@@ -21,6 +21,18 @@ that runs on the pairs only, and per-pixel sums are ``index_add`` (the softmax s
 ``scatter_reduce`` max). Cost grows with the pixels the triangles cover, plus a constant per
 triangle. :func:`soft_rasterize_reference` is the dense (all pixels × all faces) twin for tests.
 
+Seams (``SoftRasterSettings.contour_only``, default on). Read literally, eq. 1 measures ``d`` to
+every edge of a triangle, so a pixel centre on an edge that two front faces share gets
+``D = 0.5`` from both and ``A = 0.75``: every interior edge leaves a seam of width ~sqrt(σ). On a
+dense mesh the seams cover most pixels (a 15k-face DMTet sphere at 64 px: 61% of its interior
+pixels below 0.95, mean 0.89 with back faces culled), so the object is rendered part transparent,
+by an amount that depends on its tessellation. With ``contour_only`` a pixel inside a triangle
+measures ``d`` only to the triangle's contour edges: those whose neighbour across the edge faces
+the other way on screen, is dropped, or does not exist (open or non-manifold edges). An interior
+pixel of a closed mesh is then covered, and the coverage falls off only across the silhouette,
+which is where SoftRas wants its gradient. Pixels outside a triangle keep the distance to the
+whole triangle.
+
 Two aggregations (``SoftRasterSettings.aggregation``):
 
 * ``"alpha"`` (default): ``I = A · fg + (1 - A) · background`` with ``fg`` the depth softmax over
@@ -73,6 +85,9 @@ class SoftRasterSettings:
     """``alpha``: A·fg + (1-A)·background; ``softras``: the paper's softmax with a background term."""
     background_eps: float = 1e-3
     """SoftRas' ε: the normalised depth of the background in the ``softras`` aggregation."""
+    contour_only: bool = True
+    """Inside a triangle, measure the distance to its contour edges only (no seams along edges
+    shared by two faces that face the same way; see the module doc). False: SoftRas literally."""
 
 
 @dataclass
@@ -130,13 +145,47 @@ def _gather_columns(table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
     return table.index_select(1, index)
 
 
+_FREE = 1e12  # squared distance (pixels²) of a pair whose pixel no contour edge bounds: D = 1
+
+
+def edge_neighbours(faces: torch.Tensor) -> torch.Tensor:
+    """[F, 3] index of the face across edge k (corner k -> k + 1) of each face; -1 where the edge
+    has no neighbour or more than one (open or non-manifold edges)."""
+    n = faces.shape[0]
+    nxt = faces[:, [1, 2, 0]]
+    lo, hi = torch.minimum(faces, nxt), torch.maximum(faces, nxt)  # [F, 3]
+    key = (lo * (int(hi.max()) + 1 if n else 1) + hi).t().reshape(-1)  # [3F], slot k·F + f
+    k, order = key.sort()
+    same = k[1:] == k[:-1]  # [3F - 1] entries i and i + 1 share the edge
+    before = torch.cat([same.new_zeros(1), same[:-1]])
+    after = torch.cat([same[1:], same.new_zeros(1)])
+    first = (same & ~before & ~after).nonzero()[:, 0]  # runs of exactly two
+    a, b = order[first], order[first + 1]
+    out = torch.full((3 * n,), -1, dtype=torch.int64, device=faces.device)
+    out[a], out[b] = b % n, a % n
+    return out.reshape(3, n).t()
+
+
+def _seams(faces: torch.Tensor, valid: torch.Tensor, area2: torch.Tensor, batch: int) -> torch.Tensor:
+    """[3, B*F] bool: edge k of face f in view b is a seam, not a contour: the face across it is
+    drawn too (``valid``, [B*F]) and turns the same way on screen (sign of ``area2``, [B*F])."""
+    n = faces.shape[0]
+    nbr = edge_neighbours(faces).t()  # [3, F]
+    code = (valid.to(torch.int8) * (1 + (area2 < 0).to(torch.int8))).reshape(batch, n)  # 0 dropped, 1 back, 2 front
+    across = code.index_select(1, nbr.clamp_min(0).reshape(-1)).reshape(batch, 3, n)  # [B, 3, F]
+    seam = (nbr >= 0)[None] & (across == code[:, None]) & (code[:, None] > 0)  # [B, 3, F]
+    return seam.permute(1, 0, 2).reshape(3, batch * n)
+
+
 class _PairGeometry(torch.autograd.Function):
     """Signed squared distance to the triangle boundary and barycentrics of each pair's pixel.
 
     Inputs: ``xy`` [6, N] corner screen positions (x0 x1 x2 y0 y1 y2, differentiable),
     ``consts`` [16, N] = (xy, ex, ey, 1/|e|², 1/(2 area)) of the same corners (detached, the
-    gradient flows through ``xy``), pixel centres ``cx``, ``cy`` [N]. Outputs ``signed_dist2`` [N]
-    (+ inside, - outside, pixels²) and raw ``bary`` [3, N].
+    gradient flows through ``xy``), pixel centres ``cx``, ``cy`` [N], and ``seam`` [3, N] (bool, or
+    None): edges that do not bound the silhouette, ignored for pixels inside the triangle. Outputs
+    ``signed_dist2`` [N] (+ inside, - outside, pixels²; ``_FREE`` inside a triangle with no contour
+    edge, where nothing moves it) and raw ``bary`` [3, N].
 
     A hand-written backward: autograd on the ~40 elementwise ops costs 2-3x the forward.
     * distance: with ``q = (1 - t) a_k + t a_(k+1)`` the nearest point on the nearest edge k and
@@ -147,7 +196,7 @@ class _PairGeometry(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, xy, consts, cx, cy):
+    def forward(ctx, xy, consts, cx, cy, seam):
         x, y = consts[0:3], consts[3:6]
         ex, ey, inv_len2, inv_area2 = consts[6:9], consts[9:12], consts[12:15], consts[15]
         dx, dy = cx - x, cy - y  # [3, N] pixel relative to each corner
@@ -158,6 +207,8 @@ class _PairGeometry(torch.autograd.Function):
         rx = dx - t * ex
         ry = dy - t * ey
         d2 = rx * rx + ry * ry  # [3, N]
+        if seam is not None:
+            d2 = torch.where(seam & inside, _FREE, d2)
         # nearest edge k, without a reduction over the size-3 dim (slow on CPU)
         is1 = d2[1] < d2[0]
         dist2 = torch.where(is1, d2[1], d2[0])
@@ -166,7 +217,9 @@ class _PairGeometry(torch.autograd.Function):
         k = torch.where(is2, 2, is1.to(torch.int64))  # [N]
         pick = lambda a: torch.where(is2, a[2], torch.where(is1, a[1], a[0]))  # noqa: E731
         sign = inside.to(xy.dtype) * 2 - 1
-        ctx.save_for_backward(pick(rx), pick(ry), pick(t), k, sign, bary, ex, ey, inv_area2)
+        free = dist2 >= _FREE  # no contour edge: the distance is a constant
+        prx, pry = torch.where(free, 0.0, pick(rx)), torch.where(free, 0.0, pick(ry))
+        ctx.save_for_backward(prx, pry, pick(t), k, sign, bary, ex, ey, inv_area2)
         return sign * dist2, bary
 
     @staticmethod
@@ -187,7 +240,7 @@ class _PairGeometry(torch.autograd.Function):
             gy = _rows_sum(g_bary * ex[[1, 2, 0]]) * inv_area2
             grad_x -= bary * gx
             grad_y -= bary * gy
-        return torch.cat([grad_x, grad_y], 0), None, None, None
+        return torch.cat([grad_x, grad_y], 0), None, None, None, None
 
 
 def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
@@ -228,6 +281,7 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
     # --- candidate (pixel, triangle) pairs from dilated bounding boxes (integer work, no grad)
     with torch.no_grad():
         keep = (tri_w > s.near).all(-1).reshape(-1) & (area2.abs() > 1e-12)  # [B*F]
+        seam_rows = _seams(faces, keep, area2, batch) if s.contour_only else None  # [3, B*F]
         if s.cull_backfaces:
             keep &= area2 < 0  # counter-clockwise in NDC (y up) = clockwise on screen (y down)
         lo = tri.amin(2).reshape(-1, 2) - reach  # [B*F, 2]
@@ -262,12 +316,13 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
         px, py = px.index_select(0, sel).long(), py.index_select(0, sel).long()
         pixel = torch.div(pair_bf, n_faces, rounding_mode="floor") * (size * size) + py * size + px  # [N] (b, y, x)
         cx, cy = cx.index_select(0, sel), cy.index_select(0, sel)
+        seam = None if seam_rows is None else seam_rows.index_select(1, pair_bf)  # [3, N]
 
     # --- per-pair geometry (differentiable): one gather of the rows that carry gradients
     attr_rows = attr.reshape(batch * n_faces, 3 * n_chan).t()  # [3C, B*F]
     g = _gather_columns(torch.cat([xy, inv_w, attr_rows], 0), pair_bf)  # [9 + 3C, N]
     g_xy, giw, g_attr = torch.split(g, [6, 3, 3 * n_chan], dim=0)
-    signed_dist2, bary = _PairGeometry.apply(g_xy, c, cx, cy)  # [N] (+ inside), [3, N]
+    signed_dist2, bary = _PairGeometry.apply(g_xy, c, cx, cy, seam)  # [N] (+ inside), [3, N]
     with torch.no_grad():
         inside = signed_dist2 > 0
         inside |= (bary[0] >= 0) & (bary[1] >= 0) & (bary[2] >= 0)  # on an edge: distance 0 counts as inside
@@ -363,12 +418,25 @@ def soft_rasterize_reference(
     b2 = edge_fn(corner[0], corner[1]) / area2
     bary = torch.stack([b0, b1, b2], -1)  # [B, F, H, W, 3]
     inside = (b0 >= 0) & (b1 >= 0) & (b2 >= 0)
-    dist2 = torch.minimum(torch.minimum(seg_dist2(corner[0], corner[1]), seg_dist2(corner[1], corner[2])),
-                          seg_dist2(corner[2], corner[0]))
     face_ok = (tri_w > s.near).all(-1)  # [B, F]
     e0, e1 = tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]
     signed = e0[..., 0] * e1[..., 1] - e0[..., 1] * e1[..., 0]
     face_ok &= signed.abs() > 1e-12
+    per_edge = [seg_dist2(corner[k], corner[(k + 1) % 3]) for k in range(3)]  # each [B, F, H, W]
+    if s.contour_only:  # a face's edge is a seam where the face across it is drawn and turns the same way
+        owners: dict[tuple[int, int], list[tuple[int, int]]] = {}
+        for f, tri_idx in enumerate(faces.tolist()):
+            for k in range(3):
+                owners.setdefault(tuple(sorted((tri_idx[k], tri_idx[(k + 1) % 3]))), []).append((f, k))
+        seam = torch.zeros(batch, faces.shape[0], 3, dtype=torch.bool, device=device)
+        for pair in owners.values():
+            if len(pair) == 2:
+                (f, k), (g, m) = pair
+                both = face_ok[:, f] & face_ok[:, g] & ((signed[:, f] < 0) == (signed[:, g] < 0))
+                seam[:, f, k] |= both
+                seam[:, g, m] |= both
+        per_edge = [torch.where(seam[:, :, k, None, None] & inside, 1e12, per_edge[k]) for k in range(3)]
+    dist2 = torch.minimum(torch.minimum(per_edge[0], per_edge[1]), per_edge[2])
     if s.cull_backfaces:
         face_ok &= signed < 0
     reached = (inside | (dist2 < cut2)) & face_ok[..., None, None]
