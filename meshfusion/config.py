@@ -128,8 +128,8 @@ class Stage2Config:
     """Initial SDF: "mesh" (signed distance to stage 1's coarse mesh: stage 2 starts from stage 1's surface) or "density" (log threshold − log density, Magic3D)."""
     views_per_step: int = 4
     """Random cameras (renders) per SDS step."""
-    lr: float = 0.01
-    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr)."""
+    lr: float = 0.04
+    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). 0.04 since the rasterizer has no seams: on the bench's 9 default fixtures 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.873 (docs/stage2_experiments.md)."""
     optimizer: Literal["adam", "uniform_adam"] = "adam"
     """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02

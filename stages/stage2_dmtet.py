@@ -86,6 +86,8 @@ class DMTetStage:
         return np.maximum(coarse.bounds[0] - pad, -b), np.minimum(coarse.bounds[1] + pad, b)
 
     def _set_grid(self, grid) -> None:
+        from meshfusion.geometry.tetgrid import neighbour_mean_operator
+
         self.grid = grid
         d = self.device
         self.grid_vertices = torch.from_numpy(grid.vertices).float().to(d)
@@ -93,6 +95,7 @@ class DMTetStage:
         self.edges = torch.from_numpy(grid.edges).to(d)
         self.tet_edges = torch.from_numpy(grid.tet_edges).to(d)
         self.local_size = torch.from_numpy(grid.local_size).float().to(d)
+        self.neighbour_mean = neighbour_mean_operator(self.edges, self.grid_vertices.shape[0])  # for grad_smoothing
 
     def _make_optimizer(self) -> None:
         from meshfusion.optim import UniformAdam
@@ -146,12 +149,12 @@ class DMTetStage:
         loss = sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"] + cfg.lambda_sdf_sign * reg["sdf_sign"]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
-        if cfg.grad_smoothing > 0:
+        if cfg.grad_smoothing > 0 and self.sdf.grad is not None and self.deform.grad is not None:
             from meshfusion.geometry.tetgrid import smooth_on_edges
 
-            for p in (self.sdf, self.deform):
-                if p.grad is not None:
-                    p.grad = smooth_on_edges(p.grad, self.edges, cfg.grad_smoothing)
+            both = torch.cat([self.sdf.grad[:, None], self.deform.grad], dim=1)  # [V, 4]
+            both = smooth_on_edges(both, self.edges, cfg.grad_smoothing, operator=self.neighbour_mean)
+            self.sdf.grad, self.deform.grad = both[:, 0].contiguous(), both[:, 1:].contiguous()
         self.opt.step()
         return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "faces": float(faces.shape[0]),
                 "normal": float(reg["normal"].detach())}

@@ -14,6 +14,7 @@ from meshfusion.geometry.tetgrid import (
     adaptive_tet_grid,
     bounded_deformation,
     edges_from_tets,
+    neighbour_mean_operator,
     regular_tet_grid,
     smooth_on_edges,
     tetgrid_from_tensors,
@@ -89,6 +90,26 @@ def test_smooth_on_edges_known_answers():
     smooth = smooth_on_edges(noise, edges, 5)
     rough = lambda x: float(((x[edges[:, 0]] - x[edges[:, 1]]) ** 2).mean())  # noqa: E731
     assert rough(smooth) < 0.2 * rough(noise)
+
+
+def test_neighbour_mean_operator_on_a_star_and_reused_by_smoothing():
+    # vertex 0 joined to 1, 2, 3; vertex 4 has no edges
+    star = torch.tensor([[0, 1], [2, 0], [0, 3]])
+    mean = neighbour_mean_operator(star, 5)
+    x = torch.tensor([[0.0], [3.0], [6.0], [9.0], [7.0]])
+    assert torch.allclose(mean @ x, torch.tensor([[6.0], [0.0], [0.0], [0.0], [0.0]]))
+    g = regular_tet_grid(3)
+    edges = torch.from_numpy(g.edges)
+    noise = torch.randn(g.num_vertices, 4, generator=torch.Generator().manual_seed(1))
+    reused = smooth_on_edges(noise, edges, 3, operator=neighbour_mean_operator(edges, g.num_vertices))
+    assert torch.allclose(reused, smooth_on_edges(noise, edges, 3))
+    # the same as three explicit Jacobi steps with index_add
+    x = noise
+    for _ in range(3):
+        total = torch.zeros_like(x).index_add_(0, edges[:, 0], x[edges[:, 1]]).index_add_(0, edges[:, 1], x[edges[:, 0]])
+        degree = torch.zeros(len(x)).index_add_(0, edges.reshape(-1), torch.ones(edges.numel()))
+        x = (x + total / degree[:, None]) / 2
+    assert torch.allclose(reused, x, atol=1e-6)
 
 
 def test_checkpoint_round_trip(tmp_path):

@@ -174,7 +174,25 @@ def bounded_deformation(raw_offsets, local_size, max_fraction: float = 0.5):
     return max_fraction * local_size[:, None] * torch.tanh(raw_offsets)  # [V, 3]
 
 
-def smooth_on_edges(values, edges, iterations: int, weight: float = 1.0):
+def neighbour_mean_operator(edges, n: int, dtype=None):
+    """[n, n] sparse CSR matrix ``M`` with ``(M x)_v`` the mean of ``x`` over the vertices joined to
+    ``v`` by ``edges`` [E, 2] (torch; 0 for a vertex without edges). Build it once per grid: one
+    ``M @ x`` is ~20x faster on a CPU than the same mean by ``index_add`` (a 32³ Kuhn grid, [V, 4]).
+    """
+    import warnings
+
+    import torch
+
+    both = torch.cat([edges.t(), edges.t().flip(0)], dim=1)  # [2, 2E] each edge both ways
+    dtype = dtype or torch.float32
+    degree = torch.zeros(n, dtype=dtype, device=edges.device).index_add_(0, both[0], torch.ones(both.shape[1], dtype=dtype, device=edges.device))
+    coo = torch.sparse_coo_tensor(both, 1.0 / degree[both[0]], (n, n), check_invariants=False).coalesce()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        return coo.to_sparse_csr()
+
+
+def smooth_on_edges(values, edges, iterations: int, weight: float = 1.0, operator=None):
     """Diffuse per-vertex ``values`` [V, C] over the grid's ``edges`` [E, 2] (torch; no autograd needed).
 
     Each iteration replaces a vertex's value by ``(x + weight · mean of its neighbours) / (1 + weight)``:
@@ -182,21 +200,15 @@ def smooth_on_edges(values, edges, iterations: int, weight: float = 1.0):
     Rendering" (Nicolet et al. 2021). Applied to the gradient (SDS and regularisers) of DMTet's
     per-vertex SDF and offsets, it removes the vertex-scale noise that Adam's per-entry steps
     otherwise carve into the surface, and keeps the gradient's smooth part. A constant field is
-    left unchanged.
+    left unchanged. ``operator``: :func:`neighbour_mean_operator` of the same edges, to reuse.
     """
-    import torch
-
     if iterations <= 0:
         return values
-    src, dst = edges[:, 0], edges[:, 1]
     n = values.shape[0]
-    degree = torch.zeros(n, dtype=values.dtype, device=values.device)
-    degree.index_add_(0, src, torch.ones_like(src, dtype=values.dtype)).index_add_(0, dst, torch.ones_like(dst, dtype=values.dtype))
-    degree = degree.clamp_min(1).unsqueeze(-1)  # [V, 1]
+    mean = operator if operator is not None else neighbour_mean_operator(edges, n, values.dtype)
     x = values.reshape(n, -1)
     for _ in range(iterations):
-        total = torch.zeros_like(x).index_add_(0, src, x[dst]).index_add_(0, dst, x[src])  # [V, C]
-        x = (x + weight * total / degree) / (1 + weight)
+        x = (x + weight * (mean @ x)) / (1 + weight)
     return x.reshape(values.shape)
 
 
