@@ -128,8 +128,8 @@ class Stage2Config:
     """Initial SDF: "mesh" (signed distance to stage 1's coarse mesh: stage 2 starts from stage 1's surface) or "density" (log threshold − log density, Magic3D)."""
     views_per_step: int = 4
     """Random cameras (renders) per SDS step."""
-    lr: float = 0.04
-    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). 0.04 since the rasterizer has no seams: on the bench's 9 default fixtures 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.873 (docs/stage2_experiments.md)."""
+    lr: float = 0.08
+    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). Raised from 0.01 once the rasterizer had no seams: on the bench's 9 default fixtures (seed 0) 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.873 with 10 smoothing iterations; 0.08 with 20 gave 0.0230 / 0.893 (docs/stage2_experiments.md)."""
     optimizer: Literal["adam", "uniform_adam"] = "adam"
     """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02
@@ -156,8 +156,8 @@ class Stage2Config:
     """Weight of the normal consistency loss between adjacent faces."""
     lambda_laplacian: float = 0.5
     """Weight of the uniform Laplacian smoothing loss on the surface vertices."""
-    grad_smoothing: int = 10
-    """Diffuse the gradient of the SDF and the vertex offsets (SDS and regularisers together) over this many steps of the tet grid's edges before each Adam step (0: off; see geometry.tetgrid.smooth_on_edges)."""
+    grad_smoothing: int = 20
+    """Diffuse the gradient of the SDF and the vertex offsets (SDS and regularisers together) over this many steps of the tet grid's edges before each Adam step (0: off; see geometry.tetgrid.smooth_on_edges). 20 with lr 0.08 keeps the surface as smooth as 10 did at lr 0.04."""
     lambda_sdf_sign: float = 0.01
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_mask: float = 0.0
