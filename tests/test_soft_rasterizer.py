@@ -128,19 +128,6 @@ def test_a_dense_closed_mesh_is_opaque_inside_whatever_its_tessellation():
     assert means[False] < 0.97
 
 
-def test_gradcheck_closed_mesh_contour_edges():
-    verts, faces, colours = octahedron()
-    s = SoftRasterSettings(image_size=8, sigma=2e-2, gamma=5e-2, cull_backfaces=True, contour_only=True)
-    cams = Cameras.from_lists([30.0], [20.0], [2.3])
-
-    def f(v, c):
-        out = soft_rasterize(v, faces, c, cams, s, background=0.5)
-        return out.image, out.mask, out.depth
-
-    assert torch.autograd.gradcheck(f, (verts.clone().requires_grad_(True), colours.clone().requires_grad_(True)),
-                                    eps=1e-6, atol=1e-5)
-
-
 def test_per_view_attributes_and_background_per_view():
     verts, faces, colours = three_triangles()
     per_view = torch.stack([colours, 1 - colours])  # [B, V, C]
@@ -154,9 +141,10 @@ def test_per_view_attributes_and_background_per_view():
     assert torch.all(fast.image[0][far[0]] == 0) and torch.all(fast.image[1][far[1]] == 1)
 
 
-def test_gradcheck_vertices_and_attributes():
-    verts, faces, colours = three_triangles()
-    s = SoftRasterSettings(image_size=8, sigma=2e-2, gamma=5e-2)
+@pytest.mark.parametrize("mesh, cull", [(three_triangles, False), (octahedron, True)], ids=["open triangles", "closed, contour edges"])
+def test_gradcheck_vertices_and_attributes(mesh, cull):
+    verts, faces, colours = mesh()
+    s = SoftRasterSettings(image_size=8, sigma=2e-2, gamma=5e-2, cull_backfaces=cull)
     cams = Cameras.from_lists([30.0], [20.0], [2.3])
 
     def f(v, c):
