@@ -106,6 +106,14 @@ def four_views(distance: float = 2.3, elevation_deg: float = 15.0) -> Cameras:
     return Cameras.from_lists([0.0, 90.0, 180.0, 0.0], [elevation_deg, elevation_deg, elevation_deg, 75.0], [distance] * 4)
 
 
+BACKGROUND_MIN = 0.25  # darkest background grey (toyworld.md: U[0.25, 1.0])
+
+
+def background_greys(n: int, brightest: float = 1.0, generator: torch.Generator | None = None) -> torch.Tensor:
+    """[n] solid background greys drawn from U[0.25, brightest] (toyworld.md's range is brightest = 1.0)."""
+    return BACKGROUND_MIN + (brightest - BACKGROUND_MIN) * torch.rand(n, generator=generator)
+
+
 def light_directions(cameras: Cameras, generator: torch.Generator | None = None, max_angle_deg: float = 45.0) -> torch.Tensor:
     """Unit light directions [B, 3]: the direction towards the camera perturbed by up to ``max_angle_deg``."""
     to_cam = cameras.positions()

@@ -160,8 +160,8 @@ class Stage2Config:
     """Diffuse the gradient of the SDF and the vertex offsets (SDS and regularisers together) over this many steps of the tet grid's edges before each Adam step (0: off; see geometry.tetgrid.smooth_on_edges). 20 with lr 0.08 keeps the surface as smooth as 10 did at lr 0.04."""
     lambda_sdf_sign: float = 0.01
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
-    lambda_mask: float = 0.0
-    """Weight of a mask loss that keeps the silhouette near stage 1's (0: off)."""
+    lambda_volume: float = 0.0
+    """Weight of the enclosed volume of the surface (world units cubed): a push inwards everywhere, which SDS resists only where the cameras see the surface, so it removes volume that no view shows (below a flat base; 0: off)."""
     checkpoint_every: int = 40
     """Checkpoint every N steps (and at the end)."""
 
@@ -362,6 +362,11 @@ def flat_dict(cfg: RunConfig) -> dict[str, Any]:
     return _flatten(config_to_dict(cfg))
 
 
+RETIRED_KEYS: dict[str, Any] = {"stage2.lambda_mask": 0.0}
+"""Keys that were removed, with the value at which they did nothing: run folders written before keep
+resuming when they hold that value (stage2.lambda_mask was never read by stage 2)."""
+
+
 def _apply(cfg: Any, data: dict[str, Any], where: str, prefix: str = "") -> None:
     """Apply a nested mapping onto the dataclass ``cfg`` in place, checking keys and types."""
     if not isinstance(data, dict):
@@ -370,6 +375,8 @@ def _apply(cfg: Any, data: dict[str, Any], where: str, prefix: str = "") -> None
     hints = _hints(type(cfg))
     for name, value in data.items():
         key = f"{prefix}{name}"
+        if key in RETIRED_KEYS and value == RETIRED_KEYS[key]:
+            continue
         if not isinstance(name, str) or name not in hints:
             raise UserError(
                 f"{where}: unknown config key '{key}' (did you mean '{nearest_key(str(key), valid)}'?)"

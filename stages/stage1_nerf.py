@@ -109,7 +109,7 @@ class CoarseNeRFStage:
             self.ctx.logger.info(f"stage1: grid grown to {self.cfg.grid_res}^3 at step {step}")
 
     def step(self, step: int) -> dict[str, float]:
-        from meshfusion.cameras import light_directions, sample_cameras
+        from meshfusion.cameras import background_greys, light_directions, sample_cameras
         from meshfusion.render.volume import (density_tv_loss, entropy_loss, frame_fill_excess_loss, opacity_loss,
                                              orientation_loss, render)
 
@@ -120,7 +120,7 @@ class CoarseNeRFStage:
             g["lr"] = self._lr(step)
         cams = sample_cameras(cfg.views_per_step, gen)
         lights = light_directions(cams, gen)
-        background = 0.25 + (self._background_max(step) - 0.25) * torch.rand(cfg.views_per_step, generator=gen)
+        background = background_greys(cfg.views_per_step, self._background_max(step), gen)
         shading = self._shading(gen)
         out = render(self.field, cams, cfg.resolution, n_samples=cfg.n_samples, generator=gen, shading=shading,
                      light_dirs=lights, background=background, with_normals=cfg.lambda_orientation > 0)

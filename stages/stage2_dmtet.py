@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from meshfusion.geometry.surface_losses import (
+    enclosed_volume,
     face_adjacency,
     laplacian_loss,
     normal_consistency_loss,
@@ -116,7 +117,7 @@ class DMTetStage:
         return marching_tets(v, self.sdf, self.tets, self.edges, self.tet_edges)
 
     def step(self, step: int) -> dict[str, float]:
-        from meshfusion.cameras import light_directions, sample_cameras
+        from meshfusion.cameras import background_greys, light_directions, sample_cameras
         from meshfusion.render.soft_rasterizer import SoftRasterSettings, soft_rasterize
 
         cfg, gen = self.cfg, self.ctx.generator
@@ -127,7 +128,7 @@ class DMTetStage:
             raise RuntimeError("stage 2 lost the whole surface (the SDF has no zero crossing); try a lower lr or guidance")
         cams = sample_cameras(cfg.views_per_step, gen)
         lights = light_directions(cams, gen).to(self.device)  # [B, 3]
-        background = 0.25 + 0.75 * torch.rand(cfg.views_per_step, generator=gen)
+        background = background_greys(cfg.views_per_step, generator=gen)
         albedo = self.field.albedo_at(mv)  # [M, 3]
         normals = vertex_normals(mv, faces)  # [M, 3]
         shade = 0.35 + 0.65 * torch.einsum("vc,bc->bv", normals, lights).clamp_min(0)  # [B, M]
@@ -145,8 +146,10 @@ class DMTetStage:
             "normal": normal_consistency_loss(mv, faces, adjacency),
             "laplacian": laplacian_loss(mv, faces) / self.local_size.mean() ** 2,
             "sdf_sign": sdf_sign_loss(self.sdf, self.edges),
+            "volume": enclosed_volume(mv, faces),
         }
-        loss = sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"] + cfg.lambda_sdf_sign * reg["sdf_sign"]
+        loss = (sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"]
+                + cfg.lambda_sdf_sign * reg["sdf_sign"] + cfg.lambda_volume * reg["volume"])
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_smoothing > 0 and self.sdf.grad is not None and self.deform.grad is not None:
@@ -157,7 +160,7 @@ class DMTetStage:
             self.sdf.grad, self.deform.grad = both[:, 0].contiguous(), both[:, 1:].contiguous()
         self.opt.step()
         return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "faces": float(faces.shape[0]),
-                "normal": float(reg["normal"].detach())}
+                "normal": float(reg["normal"].detach()), "volume": float(reg["volume"].detach())}
 
     # -- checkpoints --------------------------------------------------------------------------
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:

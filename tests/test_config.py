@@ -113,6 +113,12 @@ def test_unknown_key_in_nested_dict_names_nearest():
         config_from_dict({"stage4": {}})
 
 
+def test_retired_key_is_skipped_only_at_the_value_where_it_did_nothing():
+    assert config_from_dict({"stage2": {"lambda_mask": 0.0, "steps": 7}}).stage2.steps == 7  # an old run.json resumes
+    with pytest.raises(UserError, match="unknown config key 'stage2.lambda_mask'"):
+        config_from_dict({"stage2": {"lambda_mask": 0.5}})
+
+
 def test_round_trip_and_flat_fields():
     cfg = apply_overrides(RunConfig(), ["seed=3", "stage2.tet_grid=adaptive", "stage3.max_faces=100"])
     assert config_from_dict(config_to_dict(cfg)) == cfg

@@ -4,7 +4,14 @@ import math
 
 import torch
 
-from meshfusion.geometry.surface_losses import face_adjacency, laplacian_loss, normal_consistency_loss, sdf_sign_loss, vertex_normals
+from meshfusion.geometry.surface_losses import (
+    enclosed_volume,
+    face_adjacency,
+    laplacian_loss,
+    normal_consistency_loss,
+    sdf_sign_loss,
+    vertex_normals,
+)
 
 # A unit tetrahedron with outward (counter-clockwise) faces.
 TET_V = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
@@ -54,3 +61,14 @@ def test_sdf_sign_loss_only_on_crossing_edges():
     loss = sdf_sign_loss(crossing, edges)
     loss.backward()
     assert loss.item() > 0 and crossing.grad[2] == 0  # the non-crossing edge's far vertex gets no gradient
+
+
+def test_enclosed_volume_of_a_tetrahedron_anywhere_and_its_gradient():
+    assert math.isclose(enclosed_volume(TET_V, TET_F).item(), 1 / 6, rel_tol=1e-6)
+    shifted = TET_V + torch.tensor([3.0, -2.0, 5.0])  # the origin outside the solid: same volume
+    assert math.isclose(enclosed_volume(shifted, TET_F).item(), 1 / 6, rel_tol=1e-5)
+    assert math.isclose(enclosed_volume(TET_V, TET_F.flip(1)).item(), -1 / 6, rel_tol=1e-6)  # inside-out
+    v = TET_V.clone().requires_grad_(True)
+    enclosed_volume(v, TET_F).backward()
+    # Moving the apex (0, 0, 1) along z grows the volume by (base area 1/2) / 3 per unit.
+    assert torch.allclose(v.grad[3], torch.tensor([0.0, 0.0, 1 / 6]), atol=1e-6)

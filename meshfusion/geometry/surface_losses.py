@@ -38,6 +38,12 @@ def laplacian_loss(v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
     return ((v - total / count.clamp_min(1)[:, None]) ** 2).sum(-1).mean()
 
 
+def enclosed_volume(v: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """Volume enclosed by a closed mesh [V, 3], [F, 3] (faces counter-clockwise from outside): the sum of the
+    signed volumes of the tetrahedra from the origin to each face (the divergence theorem)."""
+    return (v[f[:, 0]] * torch.linalg.cross(v[f[:, 1]], v[f[:, 2]])).sum() / 6.0
+
+
 def sdf_sign_loss(sdf: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
     """Fantasia3D/Magic3D's SDF regulariser: BCE between sigmoid(sdf_a) and sign(sdf_b) on crossing edges."""
     a, b = sdf[edges[:, 0]], sdf[edges[:, 1]]
