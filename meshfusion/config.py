@@ -161,7 +161,7 @@ class Stage2Config:
     lambda_sdf_sign: float = 0.01
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_volume: float = 0.0
-    """Weight of the enclosed volume of the surface (world units cubed): a push inwards everywhere, which SDS resists only where the cameras see the surface, so it removes volume that no view shows (below a flat base; 0: off)."""
+    """Weight of the volume the surface encloses (world units cubed): a push inwards everywhere, which SDS resists only where the cameras see the surface (0: off). Tried against the cone's skirt below its base: on 12 default prompts at 1.0 the mean Chamfer-L1 after stage 3 was 0.0258 against 0.0254, worse on all 3 cubes, the skirt kept (docs/stage2_experiments.md)."""
     checkpoint_every: int = 40
     """Checkpoint every N steps (and at the end)."""
 

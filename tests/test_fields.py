@@ -11,7 +11,7 @@ import torch
 from meshfusion.cameras import Cameras, four_views
 from meshfusion.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from meshfusion.fields.extract import extract_mesh, extraction_level, silhouette_level
-from meshfusion.fields.voxel_field import VoxelField, VoxelFieldConfig, sphere_density
+from meshfusion.fields.voxel_field import VoxelField, VoxelFieldConfig, sphere_density, trilinear_gather
 from meshfusion.render.volume import render
 
 torch.set_num_threads(1)
@@ -36,6 +36,26 @@ def test_vertices_hold_set_values_and_interpolation_is_trilinear_in_raw():
     # Normals of that field: −∇σ/‖∇σ‖ = −(2, −1, 0.5)/‖·‖ everywhere inside.
     n = field.normals_at(torch.zeros(1, 3))[0]
     assert torch.allclose(n, -torch.tensor([2.0, -1.0, 0.5]) / math.sqrt(5.25), atol=1e-5)
+
+
+def test_trilinear_gather_is_grid_sample_with_border_padding_values_and_grid_gradient():
+    # A non-cubic [1, 2, D=3, H=4, W=5] grid; points inside, on the top faces (x = y = z = 1 exactly)
+    # and outside the box (border padding clamps them to the nearest face).
+    gen = torch.Generator().manual_seed(0)
+    grid = torch.randn(1, 2, 3, 4, 5, dtype=torch.float64, generator=gen, requires_grad=True)
+    g = torch.cat([torch.rand(40, 3, generator=gen, dtype=torch.float64) * 2 - 1,
+                   torch.tensor([[1.0, 1.0, 1.0], [-1.0, 1.0, -1.0], [1.7, -0.2, 0.3], [-3.0, 2.0, -1.5]], dtype=torch.float64)])
+    ref = torch.nn.functional.grid_sample(grid, g.view(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
+                                          align_corners=True).view(2, -1)
+    out = trilinear_gather(grid, g)
+    assert torch.allclose(out, ref, atol=1e-12)
+    # The corner (1, 1, 1) is the last stored vertex of each channel.
+    assert torch.allclose(out[:, 40], grid[0, :, -1, -1, -1])
+    weights = torch.randn(2, g.shape[0], dtype=torch.float64, generator=gen)
+    (g_ref,) = torch.autograd.grad((ref * weights).sum(), grid)
+    (g_out,) = torch.autograd.grad((out * weights).sum(), grid)
+    assert torch.allclose(g_out, g_ref, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda t: trilinear_gather(t, g[:6]), (grid,))
 
 
 def test_albedo_set_and_read_back():

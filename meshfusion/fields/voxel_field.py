@@ -91,6 +91,51 @@ class _TruncExp(torch.autograd.Function):
         return grad * y
 
 
+class _GatherCorners(torch.autograd.Function):
+    """out [C, K] = Σ_k table[:, index[k]] · weight[k] over the 8 cell corners, from table [C, N],
+    index [8, K] and weight [8, K] (constants); the backward is 8 index_adds into the table."""
+
+    @staticmethod
+    def forward(ctx, table: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        out = table.index_select(1, index[0]) * weight[0]
+        for k in range(1, 8):
+            out.addcmul_(table.index_select(1, index[k]), weight[k])
+        ctx.save_for_backward(index, weight)
+        ctx.table_size = table.shape[1]
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
+        index, weight = ctx.saved_tensors
+        g_table = grad.new_zeros(grad.shape[0], ctx.table_size)
+        for k in range(8):
+            g_table.index_add_(1, index[k], grad * weight[k])
+        return g_table, None, None
+
+
+def trilinear_gather(grid: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """grid [1, C, D, H, W] at normalised points g [K, 3] (x, y, z in [-1, 1]) -> [C, K]: the same as
+    ``grid_sample(mode="bilinear", padding_mode="border", align_corners=True)``, differentiable with
+    respect to the grid only (sample points are constants)."""
+    c, (d, h, w) = grid.shape[1], grid.shape[2:]
+    with torch.no_grad():
+        size = torch.tensor([w, h, d], dtype=g.dtype, device=g.device)
+        p = (g.clamp(-1, 1) + 1) * (0.5 * (size - 1))  # [K, 3] in voxel units
+        i0 = torch.minimum(p.floor(), (size - 2).clamp_min(0))  # the cell's low corner; the top face stays in the last cell
+        f = p - i0  # [K, 3] position inside the cell
+        i0 = i0.long()
+        base = i0[:, 0] + w * (i0[:, 1] + h * i0[:, 2])  # [K] flat index of the low corner ([z, y, x] storage)
+        fx, fy, fz = f.unbind(1)
+        index, weight = [], []
+        for dz, wz in ((0, 1 - fz), (1, fz)):
+            for dy, wy in ((0, 1 - fy), (1, fy)):
+                wzy = wz * wy
+                for dx, wx in ((0, 1 - fx), (1, fx)):
+                    index.append(base + (dx + w * (dy + h * dz)))
+                    weight.append(wzy * wx)
+    return _GatherCorners.apply(grid.reshape(c, -1), torch.stack(index), torch.stack(weight))
+
+
 def density_activation(raw: torch.Tensor, activation: DensityActivation) -> torch.Tensor:
     """σ from raw (already shifted) densities: exp (saturating at exp(EXP_MAX)) or softplus."""
     if activation == "exp":
@@ -149,7 +194,11 @@ class VoxelField(torch.nn.Module):
 
     def sample_normalized(self, grid: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
         """Trilinear lookup at points already divided by bound, g [K, 3] -> [C, K] channel-first
-        (the renderer's hot path: no transpose, contiguous per channel)."""
+        (the renderer's hot path: no transpose, contiguous per channel). With a gradient to the grid
+        it is :func:`trilinear_gather` (the same values; its backward is about twice as fast as
+        grid_sample's on a CPU), without one grid_sample (its forward is faster)."""
+        if grid.requires_grad and torch.is_grad_enabled():
+            return trilinear_gather(grid, g)
         out = F.grid_sample(grid, g.view(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border", align_corners=True)
         return out.view(grid.shape[1], -1)
 
