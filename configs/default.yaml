@@ -14,7 +14,8 @@ stage1:
   dark_background_fraction: 0.3
   checkpoint_every: 100
 # Stage 2: 120 steps (60 in fast): from stage 1's surface, with the sharper rasterizer, more steps
-# keep helping (docs/stage2_experiments.md).
+# keep helping (docs/stage2_experiments.md). Its grid is 24³ cubes (the dataclass default): 32³
+# was slower and no more accurate (docs/bench_tetgrid.md).
 stage2:
   steps: 120
   checkpoint_every: 40

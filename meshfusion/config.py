@@ -118,8 +118,8 @@ class Stage2Config:
     """Soft-rasterizer resolution in pixels (renders are resized to the prior's resolution)."""
     tet_grid: Literal["regular", "adaptive"] = "regular"
     """Tetrahedral grid: "regular" (a cube split into tets) or "adaptive" (pytetwild around the stage-1 surface)."""
-    tet_res: int = 32
-    """Regular grid: cubes per axis over stage 1's occupied box (6 tets each)."""
+    tet_res: int = 24
+    """Regular grid: cubes per axis over stage 1's occupied box (6 tets each). 24 (83k tets) since the fourteenth session: on the bench's 9 default fixtures (seed 0) 16 / 20 / 24 / 32 gave a mean Chamfer-L1 of 0.0237 / 0.0221 / 0.0215 / 0.0226 after stage 3, with stage 2 taking 12 / 14 / 17 / 28 s (docs/bench_tetgrid.md)."""
     fine_edge: float = 0.035
     """Adaptive grid: target tet edge length near the stage-1 surface, world units."""
     coarse_edge: float = 0.2

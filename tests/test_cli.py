@@ -299,7 +299,7 @@ def test_preset_fast_is_applied_and_recorded(in_process, tmp_path):
     fast = yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())
     cfg = json.loads((tmp_path / "r" / "run.json").read_text())["config"]
     assert cfg["stage1"]["steps"] == 3  # --set wins over the preset
-    assert cfg["stage2"]["tet_res"] == fast["stage2"]["tet_res"] != RunConfig().stage2.tet_res  # from fast.yaml
+    assert cfg["stage2"]["steps"] == fast["stage2"]["steps"] != RunConfig().stage2.steps  # from fast.yaml
     assert cfg["stage1"]["blob_density"] == fast["stage1"]["blob_density"] != RunConfig().stage1.blob_density
 
 
