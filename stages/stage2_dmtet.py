@@ -146,10 +146,11 @@ class DMTetStage:
             "normal": normal_consistency_loss(mv, faces, adjacency),
             "laplacian": laplacian_loss(mv, faces) / self.local_size.mean() ** 2,
             "sdf_sign": sdf_sign_loss(self.sdf, self.edges),
-            "volume": enclosed_volume(mv, faces),
         }
-        loss = (sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"]
-                + cfg.lambda_sdf_sign * reg["sdf_sign"] + cfg.lambda_volume * reg["volume"])
+        loss = sds.loss + cfg.lambda_normal * reg["normal"] + cfg.lambda_laplacian * reg["laplacian"] + cfg.lambda_sdf_sign * reg["sdf_sign"]
+        if cfg.lambda_volume > 0:  # off by default: no extra work in the step
+            reg["volume"] = enclosed_volume(mv, faces)
+            loss = loss + cfg.lambda_volume * reg["volume"]
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_smoothing > 0 and self.sdf.grad is not None and self.deform.grad is not None:
@@ -159,8 +160,11 @@ class DMTetStage:
             both = smooth_on_edges(both, self.edges, cfg.grad_smoothing, operator=self.neighbour_mean)
             self.sdf.grad, self.deform.grad = both[:, 0].contiguous(), both[:, 1:].contiguous()
         self.opt.step()
-        return {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "faces": float(faces.shape[0]),
-                "normal": float(reg["normal"].detach()), "volume": float(reg["volume"].detach())}
+        metrics = {"loss": float(loss.detach()), "sds": float(sds.loss.detach()), "faces": float(faces.shape[0]),
+                   "normal": float(reg["normal"].detach())}
+        if "volume" in reg:
+            metrics["volume"] = float(reg["volume"].detach())
+        return metrics
 
     # -- checkpoints --------------------------------------------------------------------------
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
