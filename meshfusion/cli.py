@@ -359,7 +359,9 @@ def cmd_prior_train(args: argparse.Namespace) -> int:
         raise UserError(f"--init {args.init}: no such weights file")
     if args.marked_share is not None and not 0.0 <= args.marked_share <= 1.0:
         raise UserError(f"--marked-share must be between 0 and 1, got {args.marked_share}")
-    train_prior(out_dir=out, minutes=args.minutes, seed=args.seed, device=args.device,
+    if args.threads < 1:
+        raise UserError(f"--threads must be at least 1, got {args.threads}")
+    train_prior(out_dir=out, minutes=args.minutes, seed=args.seed, device=args.device, threads=args.threads,
                 init=args.init, marked_share=args.marked_share, ray_map=args.ray_map)
     return EXIT_OK
 
@@ -477,6 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--minutes", type=float, help="time budget (default: the trainer's own)")
     train.add_argument("--seed", type=int, default=0)
     train.add_argument("--device", default="cpu")
+    train.add_argument("--threads", type=int, default=1,
+                       help="torch CPU threads (default 1: the other core stays free for other work)")
     train.add_argument("--init", metavar="WEIGHTS", help="start from these prior weights (a fine-tune) instead of from scratch")
     train.add_argument("--marked-share", type=float, metavar="P",
                        help="share of training images showing a marked cube or sphere (default: the first recipe's 1/6)")

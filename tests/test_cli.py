@@ -400,8 +400,13 @@ def test_prior_commands_call_the_integrators_functions(in_process, tmp_path, mon
     monkeypatch.setitem(sys.modules, "meshfusion.priors.sampling", sampling)
     code, _, err = in_process("prior", "train", "--out", "p", "--minutes", "1.5", "--seed", "3")
     assert code == 0, err
-    assert calls["train"] == {"out_dir": Path("p"), "minutes": 1.5, "seed": 3, "device": "cpu", "init": None, "marked_share": None,
-                              "ray_map": False}
+    assert calls["train"] == {"out_dir": Path("p"), "minutes": 1.5, "seed": 3, "device": "cpu", "threads": 1, "init": None,
+                              "marked_share": None, "ray_map": False}
+    code, _, err = in_process("prior", "train", "--out", "p", "--threads", "2")
+    assert code == 0, err
+    assert calls["train"]["threads"] == 2
+    code, _, err = in_process("prior", "train", "--out", "q", "--threads", "0")
+    assert_one_line_error(code, err, "--threads must be at least 1")
     (tmp_path / "w.safetensors").write_bytes(b"x")
     code, _, err = in_process("prior", "train", "--out", "q", "--init", str(tmp_path / "w.safetensors"), "--marked-share", "0.5")
     assert code == 0, err
