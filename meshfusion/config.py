@@ -162,6 +162,10 @@ class Stage2Config:
     """Weight of the SDF sign regulariser on crossing grid edges (Fantasia3D / Magic3D)."""
     lambda_volume: float = 0.0
     """Weight of the volume the surface encloses (world units cubed): a push inwards everywhere, which SDS resists only where the cameras see the surface (0: off). Tried against the cone's skirt below its base: on 12 default prompts at 1.0 the mean Chamfer-L1 after stage 3 was 0.0258 against 0.0254, worse on all 3 cubes, the skirt kept (docs/stage2_experiments.md)."""
+    denoise_iterations: int = 0
+    """Smooth the final surface with this many rounds of bilateral normal filtering and as many of the vertex update (0: off; meshfusion.mesh.denoise): flat and evenly curved parts lose SDS's bumps, creases are kept, and no vertex move may make the surface cross itself. Off by default: at 20, over 34 default prompts, normal consistency after stage 3 rose from 0.901 to 0.913 at the same mean Chamfer-L1 (0.0226), but on 3 of them stage 3's simplified meshes crossed themselves and it kept 2,700 to 11,000 faces (docs/stage2_experiments.md)."""
+    denoise_sigma_normal: float = 0.2
+    """How different (|n_i − n_j|) two neighbouring faces' normals may be and still be smoothed together: about 0.2 smooths bumps of up to ~12° and keeps a cube's 90° edges."""
     checkpoint_every: int = 40
     """Checkpoint every N steps (and at the end)."""
 

@@ -197,15 +197,21 @@ class DMTetStage:
 
         from meshfusion.render.preview import save_stage_mesh
 
+        from meshfusion.mesh.denoise import denoise_surface
+
         with torch.no_grad():
             mv, faces = self.surface()
-            colours = self.field.albedo_at(mv).clamp(0, 1)
         if faces.shape[0] == 0:
             raise RuntimeError("stage 2 ended with an empty surface")
+        faces_np = faces.cpu().numpy()
+        denoised = denoise_surface(mv.cpu().double().numpy(), faces_np, self.cfg.denoise_iterations, self.cfg.denoise_sigma_normal)
+        with torch.no_grad():
+            colours = self.field.albedo_at(torch.as_tensor(denoised.vertices, dtype=mv.dtype, device=mv.device)).clamp(0, 1)
         vc = (colours.cpu().numpy() * 255).round().astype(np.uint8)
-        mesh = trimesh.Trimesh(mv.cpu().numpy(), faces.cpu().numpy(), vertex_colors=vc, process=False)
+        mesh = trimesh.Trimesh(denoised.vertices, faces_np, vertex_colors=vc, process=False)
         stats = {"tet_grid": self.cfg.tet_grid, "tet_vertices": self.grid.num_vertices, "tets": self.grid.num_tets,
-                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight)}
+                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight),
+                 "denoise_reverted_vertices": denoised.reverted_vertices, "denoise_gave_up": denoised.gave_up}
         out = save_stage_mesh(mesh, stage_dir, stats)
         self.ctx.logger.info(f"stage2: {stats}")
         return out

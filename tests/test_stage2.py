@@ -61,3 +61,24 @@ def test_stage2_uniform_adam_option_reaches_the_optimizer(stage1_run, prior_env,
     groups = meta["stage_meta"]["optimizer"]["param_groups"]
     assert [g["uniform"] for g in groups] == [True, False]  # surface: one step size per tensor; colours: Adam
     assert trimesh.load(tmp_path / "run" / "stage2" / "mesh.ply", process=False).is_watertight
+
+
+def test_stage2_denoise_moves_only_the_vertices_of_the_same_surface(stage1_run, prior_env, tmp_path):  # noqa: F811
+    import shutil
+
+    from conftest import run_cli
+    from meshfusion.mesh.intersect import self_intersecting_pairs
+
+    plain = tmp_path / "plain"
+    denoised = tmp_path / "denoised"
+    for d, extra in ((plain, []), (denoised, ["--set", "stage2.denoise_iterations=10"])):
+        shutil.copytree(stage1_run / "run", d, ignore=shutil.ignore_patterns("stage2", "stage3"))
+        r = run_cli("run", "a red cube", "--stages", "2", "--out", str(d), *STAGE1, *STAGE2, *extra, cwd=tmp_path, stages="", **prior_env)
+        assert r.returncode == 0, r.stderr
+    a = trimesh.load(plain / "stage2/mesh.ply", process=False)
+    b = trimesh.load(denoised / "stage2/mesh.ply", process=False)
+    np.testing.assert_array_equal(a.faces, b.faces)  # the same DMTet surface, smoothed
+    assert np.abs(a.vertices - b.vertices).max() > 1e-4
+    assert b.is_watertight and b.volume > 0 and len(self_intersecting_pairs(b.vertices, b.faces)) == 0
+    stats = json.loads((denoised / "stage2/stats.json").read_text())
+    assert stats["denoise_gave_up"] is False and stats["denoise_reverted_vertices"] >= 0
