@@ -195,9 +195,8 @@ class DMTetStage:
     def finish(self, stage_dir: Path) -> Path:
         import trimesh
 
-        from meshfusion.render.preview import save_stage_mesh
-
         from meshfusion.mesh.denoise import denoise_surface
+        from meshfusion.render.preview import save_stage_mesh
 
         with torch.no_grad():
             mv, faces = self.surface()
