@@ -203,14 +203,17 @@ class DMTetStage:
         if faces.shape[0] == 0:
             raise RuntimeError("stage 2 ended with an empty surface")
         faces_np = faces.cpu().numpy()
-        denoised = denoise_surface(mv.cpu().double().numpy(), faces_np, self.cfg.denoise_iterations, self.cfg.denoise_sigma_normal)
+        denoise_stats = {}
+        if self.cfg.denoise_iterations > 0:  # off by default: the surface is saved as DMTet made it
+            denoised = denoise_surface(mv.cpu().double().numpy(), faces_np, self.cfg.denoise_iterations, self.cfg.denoise_sigma_normal)
+            mv = torch.as_tensor(denoised.vertices, dtype=mv.dtype, device=mv.device)
+            denoise_stats = {"denoise_reverted_vertices": denoised.reverted_vertices, "denoise_gave_up": denoised.gave_up}
         with torch.no_grad():
-            colours = self.field.albedo_at(torch.as_tensor(denoised.vertices, dtype=mv.dtype, device=mv.device)).clamp(0, 1)
+            colours = self.field.albedo_at(mv).clamp(0, 1)
         vc = (colours.cpu().numpy() * 255).round().astype(np.uint8)
-        mesh = trimesh.Trimesh(denoised.vertices, faces_np, vertex_colors=vc, process=False)
+        mesh = trimesh.Trimesh(mv.cpu().numpy(), faces_np, vertex_colors=vc, process=False)
         stats = {"tet_grid": self.cfg.tet_grid, "tet_vertices": self.grid.num_vertices, "tets": self.grid.num_tets,
-                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight),
-                 "denoise_reverted_vertices": denoised.reverted_vertices, "denoise_gave_up": denoised.gave_up}
+                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight), **denoise_stats}
         out = save_stage_mesh(mesh, stage_dir, stats)
         self.ctx.logger.info(f"stage2: {stats}")
         return out

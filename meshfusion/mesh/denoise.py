@@ -105,13 +105,13 @@ def denoise_surface(
     normals = bilateral_filtered_normals(vertices, faces, iterations, sigma_normal)
     moved = fit_vertices_to_normals(vertices, faces, normals, iterations)
     reverted = np.zeros(len(vertices), dtype=bool)
-    for _ in range(max_revert_rounds):
+    for round_ in range(max_revert_rounds + 1):
         pairs = np.asarray(self_intersecting_pairs(moved, faces)).reshape(-1, 2)
         if len(pairs) == 0:
             return DenoiseResult(moved, int(reverted.sum()), False)
+        if round_ == max_revert_rounds:
+            break
         touched = np.unique(faces[np.unique(pairs)].ravel())
         reverted[touched] = True
         moved[touched] = vertices[touched]
-    if len(self_intersecting_pairs(moved, faces)) == 0:
-        return DenoiseResult(moved, int(reverted.sum()), False)
     return DenoiseResult(vertices.copy(), 0, True)
