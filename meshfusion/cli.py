@@ -310,7 +310,7 @@ def cmd_clean(args: argparse.Namespace) -> int:
     rf.check_out_dir(dst.parent)
     try:
         from meshfusion.mesh import io as mesh_io
-        from meshfusion.mesh.pipeline import clean_mesh
+        from meshfusion.mesh.pipeline import clean_mesh, planar_settings
     except ModuleNotFoundError as e:
         if e.name and e.name.startswith("meshfusion.mesh"):
             raise UserError("mesh cleanup (meshfusion.mesh) is not available yet") from None
@@ -324,6 +324,7 @@ def cmd_clean(args: argparse.Namespace) -> int:
         max_error=args.max_error if args.max_error is not None else defaults.max_error,
         max_faces=args.max_faces,
         min_component_fraction=args.min_component_fraction,
+        planar=planar_settings(not args.no_flatten, defaults.planar_angle_deg, defaults.planar_max_move),
     )
     mesh_io.export_mesh(result.mesh, dst)
     report_path = dst.with_name(dst.stem + ".quality.json")
@@ -455,10 +456,12 @@ def build_parser() -> argparse.ArgumentParser:
     clean = sub.add_parser("clean", help="stage 3 on any mesh: repair, make manifold, simplify")
     clean.add_argument("input", metavar="IN", help="input mesh (.glb, .obj, .ply, .stl, .off)")
     clean.add_argument("-o", "--output", metavar="OUT", required=True, help="output mesh (.glb, .obj or .ply)")
-    clean.add_argument("--max-error", type=float, help="largest surface deviation, fraction of the bbox diagonal (default 0.005)")
+    clean.add_argument("--max-error", type=float, help="largest surface deviation, fraction of the bbox diagonal (default: stage 3's, 0.01)")
     clean.add_argument("--max-faces", type=int, help="face budget after simplification")
     clean.add_argument("--min-component-fraction", type=float, default=0.02,
                        help="drop components below this fraction of the largest one's area (default 0.02)")
+    clean.add_argument("--no-flatten", action="store_true",
+                       help="do not flatten the mesh's flat sides before simplifying (stage3.flatten_planes=false)")
     clean.set_defaults(func=cmd_clean)
 
     ev = sub.add_parser("eval", help="score a run: accuracy against the toy ground truth, mesh quality, capacity, timings")

@@ -183,6 +183,15 @@ class Stage3Config:
     """Upper bound on the face count after simplification (null: only max_error limits it)."""
     min_component_fraction: float = 0.02
     """Drop connected components whose area is below this fraction of the largest component's."""
+    flatten_planes: bool = True
+    """Find the flat sides of the mesh (a cube's, a pyramid's, a cylinder's caps), put their vertices
+    onto their planes and simplify again (meshfusion.mesh.planar). SDS leaves flat sides bumpy by
+    more than max_error, so without this a cube keeps hundreds of triangles. Curved surfaces are
+    left as they are."""
+    planar_angle_deg: float = 20.0
+    """A flat side's faces have (smoothed) normals within this angle of the side's mean normal."""
+    planar_max_move: float = 0.05
+    """Flattening moves no vertex further than this fraction of the bounding-box diagonal."""
 
 
 @dataclass

@@ -35,13 +35,14 @@ class MeshCleanupStage:
         self.report: dict = {}
 
     def step(self, step: int) -> dict[str, float]:
-        from meshfusion.mesh.pipeline import clean_mesh
+        from meshfusion.mesh.pipeline import clean_mesh, planar_settings
 
         result = clean_mesh(
             self.input_mesh,
             max_error=self.cfg.max_error,
             max_faces=self.cfg.max_faces,
             min_component_fraction=self.cfg.min_component_fraction,
+            planar=planar_settings(self.cfg.flatten_planes, self.cfg.planar_angle_deg, self.cfg.planar_max_move),
         )
         self.mesh = result.mesh
         # Through JSON once so the report is what a checkpoint round trip gives back.

@@ -212,3 +212,20 @@ def test_clean_command(in_process, tmp_path):
         code, _, err = in_process("clean", *args)
         assert code == 2 and len(err.strip().splitlines()) == 1 and needle in err, err
     assert not (tmp_path / "o.glb").exists() and not (tmp_path / "o.txt").exists()
+
+
+def test_clean_command_flattens_flat_sides_unless_told_not_to(in_process, tmp_path):
+    cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    for _ in range(4):
+        cube = cube.subdivide()
+    bumps = np.random.default_rng(0).uniform(-0.01, 0.01, (len(cube.vertices), 1))
+    trimesh.Trimesh(cube.vertices + cube.vertex_normals * bumps, cube.faces, process=False).export(tmp_path / "cube.ply")
+    code, _, err = in_process("clean", "cube.ply", "-o", "flat.ply", "--max-error", "0.005")
+    assert code == 0, err
+    code, _, err = in_process("clean", "cube.ply", "-o", "bumpy.ply", "--max-error", "0.005", "--no-flatten")
+    assert code == 0, err
+    flat = trimesh.load(tmp_path / "flat.ply", process=False)
+    bumpy = trimesh.load(tmp_path / "bumpy.ply", process=False)
+    assert len(flat.faces) <= 24 < 200 < len(bumpy.faces)
+    assert json.loads((tmp_path / "flat.quality.json").read_text())["planar"]["regions"] == 6
+    assert "planar" not in json.loads((tmp_path / "bumpy.quality.json").read_text())

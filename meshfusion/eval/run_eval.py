@@ -58,10 +58,17 @@ def _capacity(run_dir: Path, record: dict, stages: dict, mesh) -> dict:
 
         source = trimesh.load(run_dir / stage3_input / "mesh.glb", force="mesh", process=False)
     from meshfusion.mesh.io import MeshInputError
-    from meshfusion.mesh.pipeline import clean_mesh
+    from meshfusion.config import Stage3Config
+    from meshfusion.mesh.pipeline import clean_mesh, planar_settings
 
+    d = Stage3Config()
+    planar = planar_settings(
+        bool(s3.get("flatten_planes", d.flatten_planes)),
+        float(s3.get("planar_angle_deg", d.planar_angle_deg)),
+        float(s3.get("planar_max_move", d.planar_max_move)),
+    )
     try:
-        out["faces_needed"] = int(len(clean_mesh(source, max_error=max_error).mesh.faces))
+        out["faces_needed"] = int(len(clean_mesh(source, max_error=max_error, planar=planar).mesh.faces))
     except MeshInputError:
         out["faces_needed"] = None
     return out

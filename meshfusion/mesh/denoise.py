@@ -96,7 +96,7 @@ def denoise_surface(
     Vertices of faces that the update made intersect other faces are put back where they were;
     after ``max_revert_rounds`` rounds that still leave intersections the input is returned.
     """
-    from meshfusion.mesh.intersect import self_intersecting_pairs
+    from meshfusion.mesh.intersect import revert_self_intersections
 
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -104,14 +104,5 @@ def denoise_surface(
         return DenoiseResult(vertices.copy(), 0, False)
     normals = bilateral_filtered_normals(vertices, faces, iterations, sigma_normal)
     moved = fit_vertices_to_normals(vertices, faces, normals, iterations)
-    reverted = np.zeros(len(vertices), dtype=bool)
-    for round_ in range(max_revert_rounds + 1):
-        pairs = np.asarray(self_intersecting_pairs(moved, faces)).reshape(-1, 2)
-        if len(pairs) == 0:
-            return DenoiseResult(moved, int(reverted.sum()), False)
-        if round_ == max_revert_rounds:
-            break
-        touched = np.unique(faces[np.unique(pairs)].ravel())
-        reverted[touched] = True
-        moved[touched] = vertices[touched]
-    return DenoiseResult(vertices.copy(), 0, True)
+    out, reverted, ok = revert_self_intersections(vertices, moved, faces, max_revert_rounds)
+    return DenoiseResult(out, reverted, not ok)

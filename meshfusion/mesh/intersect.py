@@ -163,3 +163,26 @@ def self_intersecting_pairs(vertices: np.ndarray, faces: np.ndarray, eps_rel: fl
         # the time this runs, so a fold shows as normals pointing opposite ways
         hit[m] = np.einsum("ij,ij->i", na, nb) < -1 + 1e-6
     return pairs[hit]
+
+
+def revert_self_intersections(
+    original: np.ndarray, moved: np.ndarray, faces: np.ndarray, max_rounds: int = 5
+) -> tuple[np.ndarray, int, bool]:
+    """Put back the vertices of faces that cross other faces after a move, until none cross.
+
+    original, moved: [V, 3] positions of the same faces [F, 3] before and after the move. Returns
+    (vertices [V, 3], how many vertices were put back, True) once no pair crosses, or
+    (original, 0, False) when crossings remain after `max_rounds` rounds of putting back.
+    """
+    moved = np.array(moved, dtype=np.float64)
+    reverted = np.zeros(len(original), dtype=bool)
+    for round_ in range(max_rounds + 1):
+        pairs = np.asarray(self_intersecting_pairs(moved, faces)).reshape(-1, 2)
+        if len(pairs) == 0:
+            return moved, int(reverted.sum()), True
+        if round_ == max_rounds:
+            break
+        touched = np.unique(faces[np.unique(pairs)].ravel())
+        reverted[touched] = True
+        moved[touched] = original[touched]
+    return np.array(original, dtype=np.float64), 0, False

@@ -23,6 +23,62 @@ from meshfusion.mesh.simplify import ErrorProbe, error_bounded_simplify
 SEARCH_SAFETY = 0.85
 
 
+@dataclass(frozen=True)
+class PlanarSettings:
+    """Flattening of planar regions before simplification (meshfusion.mesh.planar); lengths are
+    fractions of the mesh's bounding-box diagonal."""
+
+    max_angle_deg: float = 20.0
+    min_area_fraction: float = 0.05
+    max_deviation: float = 0.012
+    max_move: float = 0.05
+    absorb_angle_deg: float = 45.0
+    absorb_distance: float = 0.02
+
+
+def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> PlanarSettings | None:
+    """The PlanarSettings of stage 3's config keys (flatten_planes, planar_angle_deg, planar_max_move)."""
+    return PlanarSettings(max_angle_deg=max_angle_deg, max_move=max_move) if flatten else None
+
+
+def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
+    """The simplified mesh of `first` with its vertices on the planar regions of `first.cleaned`
+    put onto their planes (None when there is none), and a report of what was done."""
+    import trimesh
+
+    from meshfusion.mesh import planar as pl
+
+    dense_v = np.asarray(first.cleaned.vertices, dtype=np.float64)
+    dense_f = np.asarray(first.cleaned.faces, dtype=np.int64)
+    v = np.asarray(first.mesh.vertices, dtype=np.float64)
+    f = np.asarray(first.mesh.faces, dtype=np.int64)
+    diag = float(np.linalg.norm(dense_v.max(axis=0) - dense_v.min(axis=0)))
+    dense_region, planes = pl.find_planar_regions(
+        dense_v, dense_f, settings.max_angle_deg, settings.min_area_fraction, settings.max_deviation * diag
+    )
+    if len(planes) and settings.absorb_angle_deg > 0:
+        dense_region = pl.absorb_into_regions(dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag)
+    areas = face_areas(dense_v, dense_f)
+    report = {
+        "regions": int(len(planes)),
+        "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
+    }
+    if len(planes) == 0:
+        return None, report | {"max_move": 0.0, "max_move_relative": 0.0, "reverted_vertices": 0}
+    region = pl.regions_of_faces(dense_v, dense_f, dense_region, v, f)
+    res = pl.flatten_onto_planes(v, f, region, planes, settings.max_move * diag)
+    report |= {
+        "max_move": res.max_move,
+        "max_move_relative": res.max_move / diag if diag > 0 else 0.0,
+        "reverted_vertices": res.reverted_vertices,
+        "gave_up": res.gave_up,
+    }
+    if res.gave_up:
+        return None, report
+    colors = _vertex_colors(first.mesh)
+    return trimesh.Trimesh(res.vertices, f, vertex_colors=colors, process=False), report
+
+
 @dataclass
 class CleanResult:
     mesh: "trimesh.Trimesh"  # noqa: F821  final: cleaned and simplified
@@ -165,14 +221,45 @@ def _valid_final(v: np.ndarray, f: np.ndarray) -> bool:
     return True
 
 
-def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min_component_fraction: float = 0.02) -> CleanResult:
+def clean_mesh(
+    mesh,
+    max_error: float = 0.005,
+    max_faces: int | None = None,
+    min_component_fraction: float = 0.02,
+    planar: PlanarSettings | None = None,
+) -> CleanResult:
     """Clean, make manifold and simplify `mesh` (a trimesh.Trimesh).
 
     max_error: Hausdorff bound as a fraction of the cleaned mesh's bounding-box diagonal.
     max_faces: an upper bound on the output face count (it wins over max_error).
     min_component_fraction: components with less surface area than this fraction of the
         largest component's are floaters and are removed.
+    planar: when given, the flat sides of the cleaned mesh are found (meshfusion.mesh.planar),
+        the simplified mesh's vertices on them are put onto their planes, and that flattened mesh
+        is simplified again with the same bound. The second bound holds against the flattened
+        mesh; report["planar"] gives how far flattening moved vertices.
     """
+    first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
+    if planar is None:
+        return first
+    flat, planar_report = flatten_planar_regions(first, planar)
+    first.report["planar"] = planar_report
+    if flat is None:
+        return first
+    second = clean_and_simplify(flat, max_error, max_faces, 0.0)
+    report = first.report | {
+        "faces_before_flattening": first.report["faces_out"],
+        "faces_out": second.report["faces_out"],
+        "vertices_out": second.report["vertices_out"],
+        "hausdorff_vs_flattened": second.report["hausdorff_vs_cleaned"],
+        "hausdorff_vs_flattened_relative": second.report["hausdorff_vs_cleaned_relative"],
+    }
+    report["seconds"] = {k: v + second.report["seconds"].get(k, 0.0) for k, v in first.report["seconds"].items()}
+    return CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned)
+
+
+def clean_and_simplify(mesh, max_error: float, max_faces: int | None, min_component_fraction: float) -> CleanResult:
+    """clean_mesh without flattening: cleanup, manifold3d, the error-bounded simplification search."""
     import trimesh
 
     t0 = time.perf_counter()
@@ -203,6 +290,7 @@ def clean_mesh(mesh, max_error: float = 0.005, max_faces: int | None = None, min
     t2 = time.perf_counter()
 
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+
     cleaned = (v, f, colors)
     probe = ErrorProbe(v, f)
 

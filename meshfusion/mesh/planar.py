@@ -1,0 +1,382 @@
+"""Planar regions: find the flat parts of a surface and put their vertices exactly on their planes.
+
+SDS leaves flat sides (a cube's, a pyramid's, a cylinder's caps) slightly bumpy, by a few
+thousandths to hundredths of a unit. Bumps larger than stage 3's error bound stop the simplifier
+from merging the triangles of a flat side, so a cube kept hundreds of faces. Here faces are grown
+into regions whose normals stay within an angle of the region's mean normal (from the flattest
+faces first); a region that covers enough of the surface and lies close to its least-squares plane
+is planar. Its vertices are projected onto its plane: a vertex shared by two planar regions onto
+the line where their planes meet, by three or more onto their corner. The simplifier then turns
+each plane into a few triangles and the creases between planes become sharp. Curved surfaces
+(spheres, tori, a cylinder's side) are left alone: a patch of them whose normals stay within the
+angle is either small or far from flat. The idea is that of Blender's planar decimation and of
+variational shape approximation (Cohen-Steiner et al. 2004), in a simple greedy form.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+
+# Regions are grown over bilaterally filtered normals (meshfusion.mesh.denoise), so that SDS's
+# bumps do not break a flat side into pieces while creases stay.
+SMOOTHING_ROUNDS = 10
+SMOOTHING_SIGMA = 0.3
+# A flat side fills most of its convex hull; a band of similar normals on a torus does not.
+MIN_SOLIDITY = 0.6
+# Rounds of letting go of the plane the vertices of faces that flattening turned over or made cross.
+FREEING_ROUNDS = 5
+
+
+@dataclass
+class PlanarResult:
+    vertices: np.ndarray  # [V, 3] float64, planar regions' vertices on their planes
+    face_region: np.ndarray  # [F] int64: the planar region of each face, -1 for none
+    planes: np.ndarray  # [R, 4] float64: unit normal n and offset d of each region (n · x = d)
+    max_move: float  # the largest distance a vertex moved
+    reverted_vertices: int  # vertices put back because their move made the surface cross itself
+    gave_up: bool  # crossings remained after the reverts: vertices are the input's
+
+
+def edge_adjacent_faces(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists of the faces that share an edge with each face of faces [F, 3]: (indptr [F+1], indices)."""
+    n = len(faces)
+    u = faces.ravel()
+    w = faces[:, [1, 2, 0]].ravel()
+    key = np.minimum(u, w) * np.int64(faces.max() + 1 if n else 1) + np.maximum(u, w)
+    order = np.argsort(key, kind="stable")
+    same = key[order][1:] == key[order][:-1]
+    a, b = order[:-1][same] // 3, order[1:][same] // 3  # faces on both sides of an edge
+    i = np.concatenate([a, b])
+    j = np.concatenate([b, a])
+    by_face = np.argsort(i, kind="stable")
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(i, minlength=n))])
+    return indptr, j[by_face]
+
+
+def _normals_areas(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    double_area = np.linalg.norm(cross, axis=1)
+    return cross / np.maximum(double_area, 1e-30)[:, None], 0.5 * double_area
+
+
+def fit_plane(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane of points [N, 3]: unit normal (turned to agree with `towards` [3]) and offset d."""
+    centre = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centre, full_matrices=False)
+    normal = vt[-1] if float(vt[-1] @ towards) >= 0 else -vt[-1]
+    return normal, float(normal @ centre)
+
+
+def bowing(points: np.ndarray, normal: np.ndarray, offset: float) -> float:
+    """How far points [N, 3] bow out of their plane (n · x = d): the sagitta of the best-fitting
+    paraboloid h = a u² + b uv + c v² + ... over the patch (the extent that holds 90% of the points)."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    centred = points - points.mean(axis=0)
+    u, v = centred @ e1, centred @ e2
+    h = points @ normal - offset
+    design = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=1)
+    coef, *_ = np.linalg.lstsq(design, h, rcond=None)
+    extent2 = float(np.percentile(u * u + v * v, 90))
+    return 0.5 * abs(float(coef[0] + coef[2])) * extent2
+
+
+def solidity(vertices: np.ndarray, region_faces: np.ndarray, normal: np.ndarray) -> float:
+    """Area of the faces [K, 3] projected onto their plane (unit normal) over the area of their
+    convex hull there: about 1 for a convex flat side, much less for a ring or a crescent."""
+    from scipy.spatial import ConvexHull
+
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(normal, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    flat = np.stack([vertices @ e1, vertices @ e2], axis=1)
+    tri = flat[region_faces]  # [K, 3, 2]
+    a, b = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    area = 0.5 * float(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum())
+    try:
+        hull = ConvexHull(flat[np.unique(region_faces)]).volume  # a 2-D hull's "volume" is its area
+    except Exception:  # noqa: BLE001 - degenerate (collinear) points: no flat side
+        return 0.0
+    return area / hull if hull > 0 else 0.0
+
+
+def find_planar_regions(
+    vertices: np.ndarray, faces: np.ndarray, max_angle_deg: float, min_area_fraction: float, max_deviation: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Planar regions of a surface (vertices [V, 3], faces [F, 3]): (face_region [F], planes [R, 4]).
+
+    A region grows from a seed face over shared edges, taking a face when its normal is within
+    `max_angle_deg` of the region's area-weighted mean normal. Seeds go flattest first (faces whose
+    normal agrees best with their neighbours'). A region is kept when its area is at least
+    `min_area_fraction` of the whole surface, it fills at least MIN_SOLIDITY of its convex hull
+    (``solidity``: a ring or a crescent does not), and it bows out
+    of its least-squares plane by at most `max_deviation` (absolute units; ``bowing``). Bumps
+    that do not bow the patch as a whole (SDS's noise) do not count against it.
+    """
+    from meshfusion.mesh.denoise import bilateral_filtered_normals
+
+    _, areas = _normals_areas(vertices, faces)
+    normals = bilateral_filtered_normals(vertices, faces, SMOOTHING_ROUNDS, SMOOTHING_SIGMA)
+    indptr, neighbours = edge_adjacent_faces(faces)
+    owner = np.repeat(np.arange(len(faces)), np.diff(indptr))
+    neighbour_sum = np.zeros_like(normals)
+    np.add.at(neighbour_sum, owner, normals[neighbours] * areas[neighbours, None])
+    agreement = np.einsum("ij,ij->i", normals, neighbour_sum) / np.maximum(np.linalg.norm(neighbour_sum, axis=1), 1e-30)
+    cos_max = float(np.cos(np.radians(max_angle_deg)))
+    min_area = min_area_fraction * float(areas.sum())
+
+    face_region = np.full(len(faces), -1, dtype=np.int64)
+    tried = np.zeros(len(faces), dtype=bool)  # faces of a grown region (kept or not): no longer seeds
+    planes: list[np.ndarray] = []
+    for seed in np.argsort(-agreement, kind="stable"):
+        if tried[seed] or face_region[seed] >= 0:
+            continue
+        members = [seed]
+        in_region = {int(seed)}
+        normal_sum = normals[seed] * areas[seed]
+        queue = deque([seed])
+        while queue:
+            f = queue.popleft()
+            mean = normal_sum / max(float(np.linalg.norm(normal_sum)), 1e-30)
+            for g in neighbours[indptr[f] : indptr[f + 1]]:
+                g = int(g)
+                if g in in_region or face_region[g] >= 0 or float(normals[g] @ mean) < cos_max:
+                    continue
+                in_region.add(g)
+                members.append(g)
+                normal_sum = normal_sum + normals[g] * areas[g]
+                queue.append(g)
+        members_arr = np.asarray(members, dtype=np.int64)
+        tried[members_arr] = True
+        if float(areas[members_arr].sum()) < min_area:
+            continue
+        region_faces = faces[members_arr]
+        points = vertices[np.unique(region_faces.ravel())]
+        normal, offset = fit_plane(points, normal_sum)
+        if bowing(points, normal, offset) > max_deviation:
+            continue  # curved: a paraboloid fits it much better than its plane
+        if solidity(vertices, region_faces, normal) < MIN_SOLIDITY:
+            continue  # a crescent or a ring (a strip along a torus's front): not a flat side
+        face_region[members_arr] = len(planes)
+        planes.append(np.append(normal, offset))
+    return drop_shallow_creases(face_region, np.asarray(planes, dtype=np.float64).reshape(-1, 4), owner, neighbours, 2 * max_angle_deg)
+
+
+def drop_shallow_creases(
+    face_region: np.ndarray, planes: np.ndarray, face_a: np.ndarray, face_b: np.ndarray, min_crease_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Regions and planes without the regions that meet a neighbouring region at a shallow crease.
+
+    face_a, face_b [E]: pairs of faces that share an edge. Two planar regions side by side whose
+    normals differ by less than `min_crease_deg` are facets of one curved surface (the rounded
+    underside SDS gives a cone), not two flat sides, so both are dropped.
+    """
+    ra, rb = face_region[face_a], face_region[face_b]
+    border = (ra >= 0) & (rb >= 0) & (ra != rb)
+    ra, rb = ra[border], rb[border]
+    shallow = np.einsum("ij,ij->i", planes[ra, :3], planes[rb, :3]) > np.cos(np.radians(min_crease_deg))
+    dropped = np.unique(np.concatenate([ra[shallow], rb[shallow]]))
+    if len(dropped) == 0:
+        return face_region, planes
+    keep = np.setdiff1d(np.arange(len(planes)), dropped)
+    renumber = np.full(len(planes) + 1, -1, dtype=np.int64)
+    renumber[keep] = np.arange(len(keep))
+    return renumber[face_region], planes[keep]  # face_region -1 indexes renumber[-1] = -1
+
+
+def absorb_into_regions(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    face_region: np.ndarray,
+    planes: np.ndarray,
+    max_angle_deg: float,
+    max_distance: float,
+    max_rounds: int = 50,
+) -> np.ndarray:
+    """face_region [F] with the faces around planar regions taken in, round by round.
+
+    A face outside every region joins a neighbouring region when its normal is within
+    `max_angle_deg` of the region's plane normal (the best such neighbour) and its vertices lie
+    within `max_distance` of that plane. This takes in the rounded strips along a box's edges,
+    which SDS leaves blurred: each half joins the side it leans to, so the edge becomes sharp.
+    """
+    from meshfusion.mesh.denoise import bilateral_filtered_normals
+
+    normals = bilateral_filtered_normals(vertices, faces, SMOOTHING_ROUNDS, SMOOTHING_SIGMA)
+    indptr, neighbours = edge_adjacent_faces(faces)
+    region = face_region.copy()
+    cos_max = float(np.cos(np.radians(max_angle_deg)))
+    for _ in range(max_rounds):
+        free = np.flatnonzero(region < 0)
+        joins = []
+        for f in free:
+            near = region[neighbours[indptr[f] : indptr[f + 1]]]
+            near = np.unique(near[near >= 0])
+            if len(near) == 0:
+                continue
+            dots = planes[near, :3] @ normals[f]
+            best = near[int(np.argmax(dots))]
+            if dots.max() < cos_max:
+                continue
+            dist = np.abs(vertices[faces[f]] @ planes[best, :3] - planes[best, 3]).max()
+            if dist <= max_distance:
+                joins.append((f, best))
+        if not joins:
+            break
+        for f, r in joins:
+            region[f] = r
+    return region
+
+
+def project_to_planes(vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """Vertices [V, 3] moved onto the planes [R, 4] of the regions of their faces (face_region [F]).
+
+    One region: the foot of the perpendicular. Several: the point nearest the vertex that lies on
+    all of their planes (a line for two, a corner for three), solved as a stiff least-squares
+    problem so that near-parallel planes meet halfway instead of far away.
+    """
+    out = np.array(vertices, dtype=np.float64)
+    corner_faces = np.repeat(np.arange(len(faces)), 3)
+    corner_vertices = faces.ravel()
+    planar = face_region[corner_faces] >= 0
+    pairs = np.unique(np.stack([corner_vertices[planar], face_region[corner_faces[planar]]], axis=1), axis=0)
+    if len(pairs) == 0:
+        return out
+    vertex_ids, starts, counts = np.unique(pairs[:, 0], return_index=True, return_counts=True)
+    single = counts == 1
+    v1, r1 = vertex_ids[single], pairs[starts[single], 1]
+    n, d = planes[r1, :3], planes[r1, 3]
+    out[v1] -= ((np.einsum("ij,ij->i", out[v1], n) - d)[:, None]) * n
+    stiffness = 1e6
+    for vid, start, count in zip(vertex_ids[~single], starts[~single], counts[~single]):
+        p = planes[pairs[start : start + count, 1]]  # [k, 4]
+        lhs = np.eye(3) + stiffness * p[:, :3].T @ p[:, :3]
+        rhs = vertices[vid] + stiffness * p[:, :3].T @ p[:, 3]
+        out[vid] = np.linalg.solve(lhs, rhs)
+    return out
+
+
+def vertex_adjacency(faces: np.ndarray, num_vertices: int):
+    """The symmetric 0/1 matrix [V, V] (scipy CSR) of the vertices that faces [F, 3] join by an edge."""
+    import scipy.sparse as sp
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    adj = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(num_vertices, num_vertices))
+    return ((adj + adj.T) > 0).astype(np.float64)
+
+
+def relax_within_planes(
+    vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray, rounds: int = 20
+) -> np.ndarray:
+    """Vertices [V, 3] with each region's interior vertices (all of whose faces are in that region)
+    moved, round by round, to the mean of their neighbours and back onto the region's plane.
+
+    Projecting a bumpy patch onto its plane folds the triangles that stood steeply on a bump
+    (flipped or squashed in the plane); umbrella smoothing inside the plane unfolds them, and the
+    region's border (its lines and corners) stays where it is.
+    """
+    import scipy.sparse as sp
+
+    n = len(vertices)
+    corner_region = np.repeat(face_region, 3)
+    ids = faces.ravel()
+    lo = np.full(n, np.iinfo(np.int64).max)
+    hi = np.full(n, -2)
+    np.minimum.at(lo, ids, corner_region)
+    np.maximum.at(hi, ids, corner_region)
+    interior = (lo == hi) & (hi >= 0)
+    if not interior.any():
+        return vertices
+    adj = vertex_adjacency(faces, n)
+    mean = sp.diags(1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1.0)) @ adj
+    out = np.array(vertices, dtype=np.float64)
+    idx = np.flatnonzero(interior)
+    nrm, off = planes[hi[idx], :3], planes[hi[idx], 3]
+    for _ in range(rounds):
+        p = (mean @ out)[idx]
+        out[idx] = p - (np.einsum("ij,ij->i", p, nrm) - off)[:, None] * nrm
+    return out
+
+
+def spread_moves(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, fixed: np.ndarray, decay: float = 0.05) -> np.ndarray:
+    """Vertices [V, 3]: the `fixed` [V] bool ones at `moved`, the others moved smoothly with them.
+
+    The others' displacement solves a screened Laplace equation over the mesh's edges
+    ((L + decay I) δ = 0 with δ given on the fixed vertices), so it fades over a few edges away from
+    the planar regions instead of leaving a step at their border.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    n = len(vertices)
+    free = ~fixed
+    if not free.any() or not fixed.any():
+        return np.where(fixed[:, None], moved, vertices)
+    adj = vertex_adjacency(faces, n)
+    lap = sp.diags(np.asarray(adj.sum(axis=1)).ravel() + decay) - adj
+    fi, ci = np.flatnonzero(free), np.flatnonzero(fixed)
+    delta_fixed = moved[ci] - vertices[ci]
+    a_ff = lap[fi][:, fi].tocsc()
+    rhs = -(lap[fi][:, ci] @ delta_fixed)
+    delta_free = spla.splu(a_ff).solve(rhs)
+    out = np.array(vertices, dtype=np.float64)
+    out[ci] = moved[ci]
+    out[fi] += delta_free
+    return out
+
+
+def regions_of_faces(
+    dense_vertices: np.ndarray, dense_faces: np.ndarray, dense_region: np.ndarray, vertices: np.ndarray, faces: np.ndarray
+) -> np.ndarray:
+    """Regions [F] of the faces [F, 3] of a simplified copy of a dense surface whose faces [G, 3]
+    have regions dense_region [G]: each face takes the region of the dense face nearest its centroid."""
+    from meshfusion.mesh.distance import SurfaceQuery
+
+    _, nearest, _ = SurfaceQuery(dense_vertices, dense_faces).closest(vertices[faces].mean(axis=1))
+    return dense_region[nearest]
+
+
+def flatten_onto_planes(
+    vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray, max_move: float
+) -> PlanarResult:
+    """Vertices of the faces [F, 3] in a region (face_region [F], planes [R, 4]) onto their planes.
+
+    Projection (``project_to_planes``), unfolding inside the planes (``relax_within_planes``), each
+    move shortened to at most `max_move`, and the other vertices carried along smoothly
+    (``spread_moves``). Where a face turned over or crosses another face, its vertices are let go
+    of their planes and carried along with the rest instead (up to ``FREEING_ROUNDS`` rounds);
+    vertices of faces that still cross keep their input positions, and if crossings remain after
+    that the input is returned with gave_up set.
+    """
+    from meshfusion.mesh.intersect import revert_self_intersections, self_intersecting_pairs
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    target = project_to_planes(vertices, faces, face_region, planes)
+    target = relax_within_planes(target, faces, face_region, planes)
+    delta = target - vertices
+    length = np.linalg.norm(delta, axis=1, keepdims=True)
+    target = vertices + delta * np.minimum(1.0, max_move / np.maximum(length, 1e-30))
+    fixed = np.zeros(len(vertices), dtype=bool)
+    fixed[faces[face_region >= 0].ravel()] = True
+    normals_before, _ = _normals_areas(vertices, faces)
+    for _ in range(FREEING_ROUNDS):
+        moved = spread_moves(vertices, faces, target, fixed)
+        normals_after, _ = _normals_areas(moved, faces)
+        turned = np.flatnonzero(np.einsum("ij,ij->i", normals_before, normals_after) < 0)
+        crossing = np.unique(np.asarray(self_intersecting_pairs(moved, faces)).ravel())
+        bad = np.union1d(turned, crossing).astype(np.int64)
+        if len(bad) == 0:
+            break
+        fixed[faces[bad].ravel()] = False
+    moved, reverted, ok = revert_self_intersections(vertices, moved, faces)
+    if not ok:
+        return PlanarResult(vertices.copy(), face_region, planes, 0.0, 0, True)
+    return PlanarResult(moved, face_region, planes, float(np.linalg.norm(moved - vertices, axis=1).max()), reverted, False)

@@ -1,0 +1,135 @@
+"""Planar regions: a bumpy cube's sides are found and flattened, curved surfaces are left alone."""
+
+import numpy as np
+import trimesh
+
+from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
+from meshfusion.mesh.planar import (edge_adjacent_faces, find_planar_regions, flatten_onto_planes, project_to_planes,
+                                    relax_within_planes, solidity)
+
+
+def _bumpy(mesh: trimesh.Trimesh, amplitude: float, seed: int = 0) -> trimesh.Trimesh:
+    """The mesh with every vertex moved along its normal by up to ±amplitude."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    bumps = np.random.default_rng(seed).uniform(-amplitude, amplitude, (len(v), 1))
+    return trimesh.Trimesh(v + mesh.vertex_normals * bumps, mesh.faces, process=False)
+
+
+def _cube(subdivisions: int = 4) -> trimesh.Trimesh:
+    m = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    for _ in range(subdivisions):
+        m = m.subdivide()
+    return m
+
+
+def _distance_to_cube_sides(v: np.ndarray) -> np.ndarray:
+    return np.abs(np.abs(v).max(axis=1) - 0.5)
+
+
+def test_edge_adjacent_faces_of_a_square():
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    indptr, neighbours = edge_adjacent_faces(f)
+    assert indptr.tolist() == [0, 1, 2]
+    assert neighbours.tolist() == [1, 0]
+
+
+def test_solidity_of_a_square_and_a_ring():
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    assert abs(solidity(v, np.array([[0, 1, 2], [0, 2, 3]]), np.array([0.0, 0.0, 1.0])) - 1.0) < 1e-9
+    inner = 0.8 * (v - 0.5) + 0.5  # a thin frame: 1 - 0.64 of the hull's area
+    ring_v = np.concatenate([inner, v])
+    ring = np.array([[i, (i + 1) % 4, 4 + i] for i in range(4)] + [[(i + 1) % 4, 4 + (i + 1) % 4, 4 + i] for i in range(4)])
+    assert abs(solidity(ring_v, ring, np.array([0.0, 0.0, 1.0])) - 0.36) < 1e-9
+
+
+def test_projection_onto_one_two_and_three_planes():
+    # three faces, one per region, around vertex 0; vertex 1 is shared by regions 0 and 1 only
+    v = np.array([[0.1, 0.2, 0.3], [0.05, 0.3, 0.6], [0.5, 0.5, 0.5], [0.9, 0.1, 0.2], [0.2, 0.8, 0.1]])
+    f = np.array([[0, 1, 2], [0, 3, 1], [0, 4, 3]])
+    planes = np.array([[1.0, 0, 0, 0.0], [0, 1.0, 0, 0.0], [0, 0, 1.0, 0.0]])  # x = 0, y = 0, z = 0
+    out = project_to_planes(v, f, np.array([0, 1, 2]), planes)
+    np.testing.assert_allclose(out[0], [0, 0, 0], atol=1e-5)  # on all three: the corner
+    np.testing.assert_allclose(out[1], [0, 0, 0.6], atol=1e-5)  # on x = 0 and y = 0: the z axis
+    np.testing.assert_allclose(out[2], [0, 0.5, 0.5], atol=1e-12)  # region 0 only: x = 0
+    np.testing.assert_allclose(out[4], [0.2, 0.8, 0], atol=1e-12)  # region 2 only: z = 0
+
+
+def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
+    # a 5x5 grid of vertices in z = 0; the 2x2 cells in the middle are the region, the ring of cells
+    # around them is not; the centre vertex (the region's only interior one) was pushed past its
+    # neighbours, so some of its triangles turned over
+    n = 5
+    xs, ys = np.meshgrid(np.arange(float(n)), np.arange(float(n)), indexing="ij")
+    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n)], axis=1)
+    f, region = [], []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = n * i + j, n * (i + 1) + j, n * (i + 1) + j + 1, n * i + j + 1
+            f += [[a, b, c], [a, c, d]]
+            region += [0 if 1 <= i <= 2 and 1 <= j <= 2 else -1] * 2
+    f, region = np.array(f), np.array(region)
+    centre = n * 2 + 2
+    v[centre] = [3.6, 2.0, 0.0]
+
+    def turned_over(vv):
+        normal = np.cross(vv[f[:, 1]] - vv[f[:, 0]], vv[f[:, 2]] - vv[f[:, 0]])
+        return int((normal[:, 2] < 0).sum())
+
+    assert turned_over(v) > 0
+    out = relax_within_planes(v, f, region, np.array([[0.0, 0.0, 1.0, 0.0]]))
+    assert turned_over(out) == 0
+    np.testing.assert_allclose(out[centre], [2.0, 2.0, 0.0], atol=1e-6)  # the mean of its neighbours
+    np.testing.assert_array_equal(np.delete(out, centre, axis=0), np.delete(v, centre, axis=0))  # the rest stays
+
+
+def test_bumpy_cube_has_six_sides():
+    m = _bumpy(_cube(), 0.01)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    region, planes = find_planar_regions(v, f, 20.0, 0.05, 0.015 * np.sqrt(3))
+    assert len(planes) == 6
+    axes = np.sort(np.round(np.abs(planes[:, :3]).argmax(axis=1) * 2 + (planes[:, :3].sum(axis=1) > 0)))
+    assert axes.tolist() == [0, 1, 2, 3, 4, 5]  # -x, +x, -y, +y, -z, +z once each
+    np.testing.assert_allclose(planes[:, 3], 0.5, atol=0.005)
+    assert (region >= 0).mean() > 0.9
+
+
+def test_sphere_and_torus_have_no_planar_regions():
+    for m in (trimesh.creation.icosphere(subdivisions=4, radius=0.5), trimesh.creation.torus(0.35, 0.15, 64, 32)):
+        m = _bumpy(m, 0.005)
+        v, f = np.asarray(m.vertices), np.asarray(m.faces)
+        diag = float(np.linalg.norm(m.extents))
+        _, planes = find_planar_regions(v, f, 20.0, 0.05, 0.015 * diag)
+        assert len(planes) == 0
+
+
+def test_flattening_never_makes_the_surface_cross_itself():
+    m = _bumpy(_cube(3), 0.02, seed=3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    region, planes = find_planar_regions(v, f, 20.0, 0.05, 0.03)
+    res = flatten_onto_planes(v, f, region, planes, max_move=0.05)
+    from meshfusion.mesh.intersect import self_intersecting_pairs
+
+    assert not res.gave_up
+    assert len(self_intersecting_pairs(res.vertices, f)) == 0
+    assert np.linalg.norm(res.vertices - v, axis=1).max() <= 0.05 + 1e-9
+
+
+def test_clean_mesh_makes_a_bumpy_cube_a_few_triangles():
+    m = _bumpy(_cube(), 0.01)
+    plain = clean_mesh(m, max_error=0.005)
+    flat = clean_mesh(m, max_error=0.005, planar=PlanarSettings())
+    assert len(plain.mesh.faces) > 200  # the bumps (±0.01) exceed the bound (0.0087): it cannot merge them
+    assert len(flat.mesh.faces) <= 24  # a cube needs 12
+    assert flat.mesh.is_watertight
+    assert _distance_to_cube_sides(np.asarray(flat.mesh.vertices)).max() < 0.015
+    assert flat.report["planar"]["regions"] == 6
+    assert flat.report["faces_before_flattening"] == len(plain.mesh.faces)
+
+
+def test_clean_mesh_leaves_a_sphere_as_it_was():
+    m = _bumpy(trimesh.creation.icosphere(subdivisions=4, radius=0.5), 0.005)
+    plain = clean_mesh(m, max_error=0.005)
+    flat = clean_mesh(m, max_error=0.005, planar=PlanarSettings())
+    assert flat.report["planar"]["regions"] == 0
+    np.testing.assert_array_equal(flat.mesh.faces, plain.mesh.faces)
+    np.testing.assert_allclose(flat.mesh.vertices, plain.mesh.vertices)
