@@ -2,7 +2,7 @@
 
 A one-step stage: ``step(0)`` reads the input stage's final mesh and cleans it; the result is kept
 as tensors so that the end-of-stage checkpoint holds it and a run killed before ``finish`` resumes
-without recomputing. ``finish`` writes stage3/mesh.glb, mesh.obj, mesh.ply and quality.json.
+without recomputing. ``finish`` writes stage3/mesh.glb, mesh.obj, mesh.ply, quality.json and preview.png.
 """
 
 from __future__ import annotations
@@ -78,9 +78,13 @@ class MeshCleanupStage:
 
         if self.mesh is None:
             raise RuntimeError("stage 3 finish before step")
+        from meshfusion.render.preview import save_four_views
+
         for ext in ("glb", "obj", "ply"):
             mesh_io.export_mesh(self.mesh, stage_dir / f"mesh.{ext}")
         mesh_io.write_report(self.report, stage_dir / "quality.json")
+        # the run's preview.png is copied from the last stage's: without this one it showed stage 2's mesh
+        save_four_views(self.mesh, stage_dir / "preview.png")
         return stage_dir / "mesh.glb"
 
 

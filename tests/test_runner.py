@@ -182,8 +182,9 @@ def test_real_stage3_cleans_the_stage1_mesh(in_process, tmp_path, monkeypatch):
     code, _, err = in_process("run", "a red cube", "--out", "run", "--stages", "1,3", "--set", "stage1.steps=5")
     assert code == 0, err
     run = tmp_path / "run"
-    for name in ("mesh.glb", "mesh.obj", "mesh.ply", "quality.json"):
+    for name in ("mesh.glb", "mesh.obj", "mesh.ply", "quality.json", "preview.png"):
         assert (run / "stage3" / name).is_file(), name
+    assert (run / "preview.png").read_bytes() == (run / "stage3" / "preview.png").read_bytes()  # the final mesh's views
     record = json.loads((run / "run.json").read_text())
     assert record["stages"]["stage3"]["input"] == "stage1"
     assert record["stages"]["stage3"]["mesh"] == "stage3/mesh.glb"
