@@ -4,8 +4,8 @@ SDS leaves flat sides (a cube's, a pyramid's, a cylinder's caps) slightly bumpy,
 thousandths to hundredths of a unit. Bumps larger than stage 3's error bound stop the simplifier
 from merging the triangles of a flat side, so a cube kept hundreds of faces. Here faces are grown
 into regions whose normals stay within an angle of the region's mean normal (from the flattest
-faces first); a region that covers enough of the surface and lies close to its least-squares plane
-is planar. Its vertices are projected onto its plane: a vertex shared by two planar regions onto
+faces first); a region that covers enough of the surface, fills most of its convex hull and does
+not bow out of its least-squares plane is planar. Its vertices are projected onto its plane: a vertex shared by two planar regions onto
 the line where their planes meet, by three or more onto their corner. The simplifier then turns
 each plane into a few triangles and the creases between planes become sharp. Curved surfaces
 (spheres, tori, a cylinder's side) are left alone: a patch of them whose normals stay within the
@@ -58,9 +58,10 @@ def edge_adjacent_faces(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _normals_areas(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    cross = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    double_area = np.linalg.norm(cross, axis=1)
-    return cross / np.maximum(double_area, 1e-30)[:, None], 0.5 * double_area
+    from meshfusion.mesh.denoise import face_normals_areas_centroids
+
+    normals, areas, _ = face_normals_areas_centroids(vertices, faces)
+    return normals, areas
 
 
 def fit_plane(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, float]:
@@ -71,13 +72,18 @@ def fit_plane(points: np.ndarray, towards: np.ndarray) -> tuple[np.ndarray, floa
     return normal, float(normal @ centre)
 
 
-def bowing(points: np.ndarray, normal: np.ndarray, offset: float) -> float:
-    """How far points [N, 3] bow out of their plane (n · x = d): the sagitta of the best-fitting
-    paraboloid h = a u² + b uv + c v² + ... over the patch (the extent that holds 90% of the points)."""
+def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors [3] that span the plane with this unit normal [3]."""
     helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     e1 = np.cross(normal, helper)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
+    return e1, np.cross(normal, e1)
+
+
+def bowing(points: np.ndarray, normal: np.ndarray, offset: float) -> float:
+    """How far points [N, 3] bow out of their plane (n · x = d): the sagitta of the best-fitting
+    paraboloid h = a u² + b uv + c v² + ... over the patch (the extent that holds 90% of the points)."""
+    e1, e2 = plane_basis(normal)
     centred = points - points.mean(axis=0)
     u, v = centred @ e1, centred @ e2
     h = points @ normal - offset
@@ -92,10 +98,7 @@ def solidity(vertices: np.ndarray, region_faces: np.ndarray, normal: np.ndarray)
     convex hull there: about 1 for a convex flat side, much less for a ring or a crescent."""
     from scipy.spatial import ConvexHull
 
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(normal, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
+    e1, e2 = plane_basis(normal)
     flat = np.stack([vertices @ e1, vertices @ e2], axis=1)
     tri = flat[region_faces]  # [K, 3, 2]
     a, b = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
@@ -161,7 +164,7 @@ def find_planar_regions(
         points = vertices[np.unique(region_faces.ravel())]
         normal, offset = fit_plane(points, normal_sum)
         if bowing(points, normal, offset) > max_deviation:
-            continue  # curved: a paraboloid fits it much better than its plane
+            continue  # curved: its best-fitting paraboloid bows out further than the bound
         if solidity(vertices, region_faces, normal) < MIN_SOLIDITY:
             continue  # a crescent or a ring (a strip along a torus's front): not a flat side
         face_region[members_arr] = len(planes)
