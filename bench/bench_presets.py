@@ -1,6 +1,6 @@
 """The preset bench: fast, default and quality over the 9 core prompts, and default's coverage.
 
-    python bench/bench_presets.py --out bench_out/presets [--coverage] [--workers 2]
+    python bench/bench_presets.py [--out bench_out/presets] [--coverage] [--workers 2] [--report-only]
 
 fast and default run as `meshfusion bench` chains (stages 1, then 3, then 2 and 3 in the same
 folder: rows "1", "1+3" and "1+2+3"). quality's stage 1 is default's (the same settings), so its
@@ -89,7 +89,7 @@ def per_prompt_table(rows: list[dict]) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--out", type=Path, default=Path("bench_out/presets"), help="output folder (default bench_out/presets)")
     ap.add_argument("--coverage", action="store_true", help="also default's stages 1 and 1+2+3 over every other plain prompt")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--report-only", action="store_true", help="write bench.md and bench.png from OUT/rows.jsonl without running")
