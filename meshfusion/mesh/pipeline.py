@@ -41,44 +41,6 @@ def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> Pla
     return PlanarSettings(max_angle_deg=max_angle_deg, max_move=max_move) if flatten else None
 
 
-def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
-    """The simplified mesh of `first` with its vertices on the planar regions of `first.cleaned`
-    put onto their planes (None when there is none), and a report of what was done."""
-    import trimesh
-
-    from meshfusion.mesh import planar as pl
-
-    dense_v = np.asarray(first.cleaned.vertices, dtype=np.float64)
-    dense_f = np.asarray(first.cleaned.faces, dtype=np.int64)
-    v = np.asarray(first.mesh.vertices, dtype=np.float64)
-    f = np.asarray(first.mesh.faces, dtype=np.int64)
-    diag = float(np.linalg.norm(dense_v.max(axis=0) - dense_v.min(axis=0)))
-    dense_region, planes = pl.find_planar_regions(
-        dense_v, dense_f, settings.max_angle_deg, settings.min_area_fraction, settings.max_deviation * diag
-    )
-    if len(planes) and settings.absorb_angle_deg > 0:
-        dense_region = pl.absorb_into_regions(dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag)
-    areas = face_areas(dense_v, dense_f)
-    report = {
-        "regions": int(len(planes)),
-        "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
-    }
-    if len(planes) == 0:
-        return None, report | {"max_move": 0.0, "max_move_relative": 0.0, "reverted_vertices": 0}
-    region = pl.regions_of_faces(dense_v, dense_f, dense_region, v, f)
-    res = pl.flatten_onto_planes(v, f, region, planes, settings.max_move * diag)
-    report |= {
-        "max_move": res.max_move,
-        "max_move_relative": res.max_move / diag if diag > 0 else 0.0,
-        "reverted_vertices": res.reverted_vertices,
-        "gave_up": res.gave_up,
-    }
-    if res.gave_up:
-        return None, report
-    colors = _vertex_colors(first.mesh)
-    return trimesh.Trimesh(res.vertices, f, vertex_colors=colors, process=False), report
-
-
 @dataclass
 class CleanResult:
     mesh: "trimesh.Trimesh"  # noqa: F821  final: cleaned and simplified
@@ -221,6 +183,47 @@ def _valid_final(v: np.ndarray, f: np.ndarray) -> bool:
     return True
 
 
+def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
+    """The simplified mesh of `first` with its vertices on the planar regions of `first.cleaned`
+    put onto their planes (None when there is none), and a report of what was done."""
+    import trimesh
+
+    from meshfusion.mesh import planar as pl
+
+    dense_v = np.asarray(first.cleaned.vertices, dtype=np.float64)
+    dense_f = np.asarray(first.cleaned.faces, dtype=np.int64)
+    v = np.asarray(first.mesh.vertices, dtype=np.float64)
+    f = np.asarray(first.mesh.faces, dtype=np.int64)
+    diag = float(np.linalg.norm(dense_v.max(axis=0) - dense_v.min(axis=0)))
+    normals = pl.smoothed_normals(dense_v, dense_f)  # once, for finding and for growing the regions
+    dense_region, planes = pl.find_planar_regions(
+        dense_v, dense_f, settings.max_angle_deg, settings.min_area_fraction, settings.max_deviation * diag, normals=normals
+    )
+    if len(planes) and settings.absorb_angle_deg > 0:
+        dense_region = pl.absorb_into_regions(
+            dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag, normals=normals
+        )
+    areas = face_areas(dense_v, dense_f)
+    report = {
+        "regions": int(len(planes)),
+        "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
+    }
+    if len(planes) == 0:
+        return None, report | {"max_move": 0.0, "max_move_relative": 0.0, "reverted_vertices": 0}
+    region = pl.regions_of_faces(dense_v, dense_f, dense_region, v, f)
+    res = pl.flatten_onto_planes(v, f, region, planes, settings.max_move * diag)
+    report |= {
+        "max_move": res.max_move,
+        "max_move_relative": res.max_move / diag if diag > 0 else 0.0,
+        "reverted_vertices": res.reverted_vertices,
+        "gave_up": res.gave_up,
+    }
+    if res.gave_up:
+        return None, report
+    colors = _vertex_colors(first.mesh)
+    return trimesh.Trimesh(res.vertices, f, vertex_colors=colors, process=False), report
+
+
 def clean_mesh(
     mesh,
     max_error: float = 0.005,
@@ -290,7 +293,6 @@ def clean_and_simplify(mesh, max_error: float, max_faces: int | None, min_compon
     t2 = time.perf_counter()
 
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
-
     cleaned = (v, f, colors)
     probe = ErrorProbe(v, f)
 

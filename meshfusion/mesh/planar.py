@@ -110,8 +110,20 @@ def solidity(vertices: np.ndarray, region_faces: np.ndarray, normal: np.ndarray)
     return area / hull if hull > 0 else 0.0
 
 
+def smoothed_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Face normals [F, 3] after bilateral filtering (meshfusion.mesh.denoise): what regions grow over."""
+    from meshfusion.mesh.denoise import bilateral_filtered_normals
+
+    return bilateral_filtered_normals(vertices, faces, SMOOTHING_ROUNDS, SMOOTHING_SIGMA)
+
+
 def find_planar_regions(
-    vertices: np.ndarray, faces: np.ndarray, max_angle_deg: float, min_area_fraction: float, max_deviation: float
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    max_angle_deg: float,
+    min_area_fraction: float,
+    max_deviation: float,
+    normals: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Planar regions of a surface (vertices [V, 3], faces [F, 3]): (face_region [F], planes [R, 4]).
 
@@ -121,12 +133,11 @@ def find_planar_regions(
     `min_area_fraction` of the whole surface, it fills at least MIN_SOLIDITY of its convex hull
     (``solidity``: a ring or a crescent does not), and it bows out
     of its least-squares plane by at most `max_deviation` (absolute units; ``bowing``). Bumps
-    that do not bow the patch as a whole (SDS's noise) do not count against it.
+    that do not bow the patch as a whole (SDS's noise) do not count against it. `normals` [F, 3]:
+    ``smoothed_normals`` of the surface, when the caller has them already.
     """
-    from meshfusion.mesh.denoise import bilateral_filtered_normals
-
     _, areas = _normals_areas(vertices, faces)
-    normals = bilateral_filtered_normals(vertices, faces, SMOOTHING_ROUNDS, SMOOTHING_SIGMA)
+    normals = smoothed_normals(vertices, faces) if normals is None else normals
     indptr, neighbours = edge_adjacent_faces(faces)
     owner = np.repeat(np.arange(len(faces)), np.diff(indptr))
     neighbour_sum = np.zeros_like(normals)
@@ -202,6 +213,7 @@ def absorb_into_regions(
     max_angle_deg: float,
     max_distance: float,
     max_rounds: int = 50,
+    normals: np.ndarray | None = None,
 ) -> np.ndarray:
     """face_region [F] with the faces around planar regions taken in, round by round.
 
@@ -209,10 +221,9 @@ def absorb_into_regions(
     `max_angle_deg` of the region's plane normal (the best such neighbour) and its vertices lie
     within `max_distance` of that plane. This takes in the rounded strips along a box's edges,
     which SDS leaves blurred: each half joins the side it leans to, so the edge becomes sharp.
+    `normals` [F, 3]: ``smoothed_normals`` of the surface, when the caller has them already.
     """
-    from meshfusion.mesh.denoise import bilateral_filtered_normals
-
-    normals = bilateral_filtered_normals(vertices, faces, SMOOTHING_ROUNDS, SMOOTHING_SIGMA)
+    normals = smoothed_normals(vertices, faces) if normals is None else normals
     indptr, neighbours = edge_adjacent_faces(faces)
     region = face_region.copy()
     cos_max = float(np.cos(np.radians(max_angle_deg)))
