@@ -49,7 +49,9 @@ class ToyPrior(Prior):
 
     def __init__(self, device: str = "cpu", weights: Path | None = None, use_camera: bool = True, frozen_graph: bool = True):
         self.device = torch.device(device)
-        self.model = load_toy_model(weights).to(self.device)
+        # channels-last: oneDNN's convolutions skip a layout reorder per call (a frozen batch-2 call at
+        # 32², 2 threads: 15.9 → 12.2 ms in the seventeenth session)
+        self.model = load_toy_model(weights).to(self.device).to(memory_format=torch.channels_last)
         self.alphas_cumprod = make_scheduler().alphas_cumprod.float().to(self.device)  # [1000]
         self.uses_camera = use_camera
         # TorchScript-frozen copies of the network, one per input shape (traced on first use): the
@@ -59,9 +61,10 @@ class ToyPrior(Prior):
 
     def predict_noise(self, x_t: torch.Tensor, t: torch.Tensor, tokens: torch.Tensor, cam: torch.Tensor) -> torch.Tensor:
         """ε̂ [B, 3, H, W] for x_t [B, 3, H, W], t [B], tokens [B, 4], cam [B, 6], without gradients."""
+        x_t = x_t.contiguous(memory_format=torch.channels_last)
         with torch.no_grad():
             if not self.frozen_graph:
-                return self.model(x_t, t, tokens, cam)
+                return self.model(x_t, t, tokens, cam).contiguous()
             key = (tuple(x_t.shape), tuple(tokens.shape), x_t.device.type)
             graph = self._frozen.get(key)
             if graph is None:
@@ -71,7 +74,7 @@ class ToyPrior(Prior):
                     warnings.simplefilter("ignore")  # diffusers' shape checks warn while tracing; the trace is per shape
                     graph = torch.jit.freeze(torch.jit.trace(self.model, (x_t, t, tokens, cam), check_trace=False))
                 self._frozen[key] = graph
-            return graph(x_t, t, tokens, cam)
+            return graph(x_t, t, tokens, cam).contiguous()
 
     def validate(self, prompt: str) -> None:
         parse_toy_prompt(prompt)
