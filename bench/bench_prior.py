@@ -23,9 +23,12 @@ from meshfusion.priors.toy import ToyPrior, load_toy_model, toy_weights_path
 from meshfusion.toyworld.world import HELD_OUT, ToyPrompt, training_prompts
 
 
-def judge_batch(evaluator, images):
+def judge_batch(evaluator, images, cams):
+    """The evaluator's single-view shape, colour and mark indices [B] each for images [B, 3, H, W] from cameras cams [B]."""
+    from meshfusion.eval.evaluator import evaluator_camera
+
     with torch.no_grad():
-        ls, lc, lm = evaluator(images)
+        ls, lc, lm = evaluator(images, evaluator_camera(cams) if evaluator.uses_camera else None)
     return ls.argmax(-1), lc.argmax(-1), lm.argmax(-1)
 
 
@@ -36,11 +39,11 @@ class _Tally:
         self.n = self.marked = self.shape = self.colour = self.plain_colour = self.mark = 0
         self.per_prompt: dict[str, list[int]] = {}
 
-    def add(self, evaluator, images, prompts, keep=None) -> list[bool]:
-        """Tally the verdicts on images of prompts (only where ``keep``); returns whether each colour was named right."""
+    def add(self, evaluator, images, cams, prompts, keep=None) -> list[bool]:
+        """Tally the verdicts on images of prompts seen from cams (only where ``keep``); returns whether each colour was named right."""
         from meshfusion.toyworld.world import COLOURS, SHAPES
 
-        s, c, m = judge_batch(evaluator, images)
+        s, c, m = judge_batch(evaluator, images, cams)
         for k, p in enumerate(prompts):
             if keep is not None and not keep[k]:
                 continue
@@ -73,9 +76,9 @@ def sample_accuracy(model, evaluator, prompts, n, steps, guidance, seed=0, chunk
         ps = flat[i : i + chunk]
         ps_v, cams = cameras_for_prompts(ps, g)
         images = ddim_sample(model, ps_v, cams, guidance=guidance, steps=steps, generator=g)
-        samples.add(evaluator, images, ps)
-        truth_colour_right = truth.add(evaluator, _true_renders(ps, cams, g_true), ps)
-        where_truth_right.add(evaluator, images, ps, keep=truth_colour_right)
+        samples.add(evaluator, images, cams, ps)
+        truth_colour_right = truth.add(evaluator, _true_renders(ps, cams, g_true), cams, ps)
+        where_truth_right.add(evaluator, images, cams, ps, keep=truth_colour_right)
     worst = sorted(((sum(v) / len(v), k) for k, v in samples.per_prompt.items()))[:5]
     return {"samples": len(flat), **samples.summary(), "worst_prompts": [(k, round(a, 3)) for a, k in worst],
             "true_renders": truth.summary(),
@@ -104,17 +107,18 @@ def _true_renders(prompts, cams, generator):
     return torch.from_numpy(np.ascontiguousarray(im[..., :3].transpose(0, 3, 1, 2)))
 
 
-def evaluator_on_ground_truth():
+def evaluator_on_ground_truth(evaluator):
     """The evaluator's four-view verdict (the one stage results get) on the ground-truth mesh of every
     plain and marked prompt, held-out ones included: the share named right, overall and held out."""
-    from meshfusion.eval.evaluator import judge, load_evaluator
+    from meshfusion.cameras import four_views
+    from meshfusion.eval.evaluator import judge
     from meshfusion.eval.metrics import four_view_images
     from meshfusion.toyworld.shapes import ground_truth_mesh
     from meshfusion.toyworld.world import marked_prompts, plain_prompts
 
-    evaluator, out = load_evaluator(), {}
+    out = {}
     prompts = plain_prompts() + marked_prompts()
-    verdicts = [(p, judge(evaluator, four_view_images(ground_truth_mesh(p)))) for p in prompts]
+    verdicts = [(p, judge(evaluator, four_view_images(ground_truth_mesh(p)), four_views())) for p in prompts]
     for name, sel in (("all", verdicts), ("held_out", [v for v in verdicts if v[0] in HELD_OUT]), ("marked", [v for v in verdicts if v[0].mark])):
         out[name] = {"prompts": len(sel), **{f"{k}_acc": sum(j[k] == getattr(p, k) for p, j in sel) / len(sel) for k in ("shape", "colour", "mark")}}
     return {"evaluator_four_views_ground_truth": out}
@@ -131,8 +135,8 @@ def view_word_effect(model, evaluator, n=32, steps=20, guidance=7.5):
     the share of red pixels, and the share of images the evaluator judges to have a red mark."""
     from meshfusion.toyworld.world import COLOURS
 
-    def judged_red_mark(images):
-        return round(float((judge_batch(evaluator, images)[2] == COLOURS.index("red") + 1).float().mean()), 4)
+    def judged_red_mark(images, cams):
+        return round(float((judge_batch(evaluator, images, cams)[2] == COLOURS.index("red") + 1).float().mean()), 4)
 
     pixels, judged = {}, {}
     for view in ("front", "side", "back", "overhead"):
@@ -141,7 +145,7 @@ def view_word_effect(model, evaluator, n=32, steps=20, guidance=7.5):
         imgs = ddim_sample(model, ps, cams, guidance=guidance, steps=steps, generator=g)
         truth = _true_renders(ps, cams, g)
         pixels[view] = {"samples": round(red_share(imgs), 4), "true_renders": round(red_share(truth), 4)}
-        judged[view] = {"samples": judged_red_mark(imgs), "true_renders": judged_red_mark(truth)}
+        judged[view] = {"samples": judged_red_mark(imgs, cams), "true_renders": judged_red_mark(truth, cams)}
     return {"red_pixel_share": pixels, "judged_red_mark": judged}
 
 
@@ -207,6 +211,7 @@ def main():
     # 7.5, as `meshfusion prior sample`: at 3 the samples drift in colour (a red cube comes out orange, brown or purple).
     ap.add_argument("--guidance", type=float, default=7.5)
     ap.add_argument("--weights", type=Path, default=None)
+    ap.add_argument("--evaluator", type=Path, default=None, help="evaluator weights (default: the shipped ones)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--update-card", action="store_true")
     ap.add_argument("--sds-only", action="store_true", help="only time the SDS call (a few seconds)")
@@ -217,14 +222,14 @@ def main():
         print(json.dumps({"threads": args.threads, **sds_speeds(args.weights)}, indent=2))
         return
     model = load_toy_model(args.weights)
-    evaluator = load_evaluator()
+    evaluator = load_evaluator(args.evaluator)
     t0 = time.time()
     res = {
         "training_prompts": sample_accuracy(model, evaluator, [p for p in training_prompts() if not (args.plain_only and p.mark)],
                                             args.samples, args.steps, args.guidance),
         "held_out_prompts": sample_accuracy(model, evaluator, sorted(HELD_OUT, key=lambda p: p.caption()), args.samples, args.steps, args.guidance, seed=1),
         "view_word": view_word_effect(model, evaluator, guidance=args.guidance),
-        **evaluator_on_ground_truth(),
+        **evaluator_on_ground_truth(evaluator),
         **silhouette_bias(model),
         **sds_speeds(args.weights),
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,

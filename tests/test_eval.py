@@ -197,18 +197,41 @@ def test_the_evaluator_loads_with_its_colour_branchs_width(tmp_path):
             torch.testing.assert_close(a, b)
 
 
+def test_a_camera_aware_evaluator_round_trips_and_refuses_a_view_without_its_camera(tmp_path):
+    import torch
+
+    from meshfusion.checkpoint import save_checkpoint
+    from meshfusion.eval.evaluator import ToyEvaluator, load_evaluator
+
+    torch.manual_seed(0)
+    model = ToyEvaluator(colour_width=8, camera=True).eval()
+    save_checkpoint(tmp_path / "ev.safetensors", dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
+    loaded = load_evaluator(tmp_path / "ev.safetensors")
+    assert loaded.uses_camera
+    x, cam = torch.rand(2, 3, 32, 32), torch.randn(2, 6)
+    with torch.no_grad():
+        for a, b in zip(model(x, cam), loaded(x, cam)):
+            torch.testing.assert_close(a, b)
+        # the camera reaches the colour and mark logits, not the shape's
+        other = loaded(x, torch.randn(2, 6))
+        assert torch.equal(other[0], loaded(x, cam)[0]) and not torch.allclose(other[1], loaded(x, cam)[1])
+    with pytest.raises(ValueError, match="camera"):
+        loaded(x)
+
+
 @pytest.mark.parametrize("caption, mark", [("a white cube with a red front", "red"), ("a white cube", None),
                                            ("a blue sphere with a yellow front", "yellow"), ("a green cube", None)])
 def test_the_four_view_verdict_credits_a_mark_only_one_view_sees(caption, mark):
     """Only the front preview view sees a marked cube's mark; the multi-view verdict must still name it
     (summing the views' log-probabilities alone said "no mark"), and must not invent one on a plain object."""
+    from meshfusion.cameras import four_views
     from meshfusion.eval.evaluator import judge, load_evaluator
     from meshfusion.eval.metrics import four_view_images
     from meshfusion.prompt import parse_toy_prompt
     from meshfusion.toyworld.shapes import ground_truth_mesh
 
     p = parse_toy_prompt(caption)
-    assert judge(load_evaluator(), four_view_images(ground_truth_mesh(p))) == {"shape": p.shape, "colour": p.colour, "mark": mark}
+    assert judge(load_evaluator(), four_view_images(ground_truth_mesh(p)), four_views()) == {"shape": p.shape, "colour": p.colour, "mark": mark}
 
 
 def test_volumetric_iou_of_a_mesh_manifold3d_rejects_is_none():

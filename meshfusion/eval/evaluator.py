@@ -24,18 +24,22 @@ import numpy as np
 import torch
 from torch import nn
 
+from meshfusion.priors.toy_model import CAMERA_DIM, camera_features
 from meshfusion.toyworld.world import COLOURS, SHAPES, ToyPrompt
 
 EVAL_RESOLUTION = 32
 WEIGHTS = Path(__file__).parent.parent / "priors" / "weights" / "evaluator.safetensors"
 
 
-def _cnn(cin: int, width: int) -> nn.Sequential:
+def _cnn(cin: int, width: int, pooled: bool = True) -> nn.Sequential:
+    """Three conv blocks, 32² → 8²; pooled: averaged to [B, 4·width], else the [B, 4·width, 8, 8] map."""
     def block(a, b):
         return nn.Sequential(nn.Conv2d(a, b, 3, padding=1), nn.GroupNorm(8, b), nn.SiLU(), nn.Conv2d(b, b, 3, padding=1), nn.GroupNorm(8, b), nn.SiLU())
 
-    return nn.Sequential(block(cin, width), nn.MaxPool2d(2), block(width, 2 * width), nn.MaxPool2d(2), block(2 * width, 4 * width),
-                         nn.AdaptiveAvgPool2d(1), nn.Flatten())
+    layers = [block(cin, width), nn.MaxPool2d(2), block(width, 2 * width), nn.MaxPool2d(2), block(2 * width, 4 * width)]
+    if pooled:
+        layers += [nn.AdaptiveAvgPool2d(1), nn.Flatten()]
+    return nn.Sequential(*layers)
 
 
 def standardised_luminance(images: torch.Tensor, gamma: torch.Tensor | None = None) -> torch.Tensor:
@@ -47,23 +51,48 @@ def standardised_luminance(images: torch.Tensor, gamma: torch.Tensor | None = No
     return (y - y.mean(dim=(2, 3), keepdim=True)) / y.std(dim=(2, 3), keepdim=True).clamp_min(1e-3)
 
 
+MAP_SIZE = EVAL_RESOLUTION // 4  # the colour branch's feature map is 8×8
+
+
 class ToyEvaluator(nn.Module):
-    """images [B, 3, 32, 32] in [0, 1] → logits for shape [B, 6], colour [B, 7], mark [B, 8] (0 = no mark)."""
+    """images [B, 3, 32, 32] in [0, 1] → logits for shape [B, 6], colour [B, 7], mark [B, 8] (0 = no mark).
 
-    def __init__(self, width: int = 32, colour_width: int = 16):
+    With ``camera``, the colour branch also sees the camera (camera_features [B, 6]) and pools its 8×8
+    feature map twice more with attention maps drawn from the camera alone: one view of a marked
+    object shows its front where the camera puts it, and which part is the front (the mark) and which
+    the rest (the body colour) cannot be told from the pixels alone."""
+
+    def __init__(self, width: int = 32, colour_width: int = 16, camera: bool = False):
         super().__init__()
+        self.uses_camera = camera
         self.shape_features = _cnn(1, width)
-        self.colour_features = _cnn(3, colour_width)
+        self.colour_features = _cnn(3, colour_width, pooled=not camera)
+        head_in = 4 * colour_width
+        if camera:
+            self.camera_attention = nn.Sequential(nn.Linear(CAMERA_DIM, 64), nn.SiLU(), nn.Linear(64, 2 * MAP_SIZE * MAP_SIZE))
+            head_in = 3 * 4 * colour_width + CAMERA_DIM
         self.shape_head = nn.Linear(4 * width, len(SHAPES))
-        self.colour_head = nn.Linear(4 * colour_width, len(COLOURS))
-        self.mark_head = nn.Linear(4 * colour_width, len(COLOURS) + 1)
+        self.colour_head = nn.Linear(head_in, len(COLOURS))
+        self.mark_head = nn.Linear(head_in, len(COLOURS) + 1)
 
-    def forward(self, images: torch.Tensor, gamma: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, images: torch.Tensor, camera: torch.Tensor | None = None, gamma: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         if images.shape[-1] != EVAL_RESOLUTION:
             images = nn.functional.interpolate(images, size=(EVAL_RESOLUTION,) * 2, mode="bilinear", antialias=True, align_corners=False)
         fs = self.shape_features(standardised_luminance(images, gamma))
-        fc = self.colour_features(images * 2 - 1)
+        fc = self.colour_features(images * 2 - 1)  # [B, C] or, with the camera, [B, C, 8, 8]
+        if self.uses_camera:
+            if camera is None:
+                raise ValueError("this evaluator judges a view together with its camera: pass camera_features [B, 6]")
+            attention = self.camera_attention(camera).view(-1, 2, MAP_SIZE * MAP_SIZE).softmax(-1)  # [B, 2, 64]
+            pooled = torch.einsum("bkp,bcp->bkc", attention, fc.flatten(2)).flatten(1)  # [B, 2C]
+            fc = torch.cat([fc.mean(dim=(2, 3)), pooled, camera], dim=1)
         return self.shape_head(fs), self.colour_head(fc), self.mark_head(fc)
+
+
+def evaluator_camera(cameras) -> torch.Tensor:
+    """camera_features [B, 6] of meshfusion.cameras.Cameras, the camera input of a camera-aware evaluator."""
+    return camera_features(cameras.azimuth_deg, cameras.elevation_deg, cameras.distance)
 
 
 MARKED_SHARE_IN_TRAINING = 1 / 6
@@ -82,8 +111,13 @@ def mark_log_prior() -> torch.Tensor:
     return p.log()
 
 
-def multi_view_log_probs(model: ToyEvaluator, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """log p(shape | views) [6], p(colour | views) [7], p(mark | views) [8] up to constants, for views [V, 3, H, W] of one object.
+def _camera_input(model: ToyEvaluator, cameras) -> torch.Tensor | None:
+    return evaluator_camera(cameras) if model.uses_camera and cameras is not None else None
+
+
+def multi_view_log_probs(model: ToyEvaluator, images: torch.Tensor, cameras=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """log p(shape | views) [6], p(colour | views) [7], p(mark | views) [8] up to constants, for views [V, 3, H, W] of one object
+    seen from ``cameras`` (meshfusion.cameras.Cameras [V]; needed by a camera-aware evaluator).
 
     Independent views would combine as Σ_v log p(y | view v) − (V − 1) log p(y) (naive Bayes). Shape and
     colour were uniform in training, so only the mark's prior matters: without it, a marked cube's
@@ -92,13 +126,13 @@ def multi_view_log_probs(model: ToyEvaluator, images: torch.Tensor) -> tuple[tor
     views of the 126 ground-truth objects the mark was named right in 83% with no correction, 93% with
     the full one (plain cubes gained marks) and 96% with half (every plain object unmarked)."""
     with torch.no_grad():
-        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images))
+        s, c, m = (x.log_softmax(-1).sum(0) for x in model(images, _camera_input(model, cameras)))
     return s, c, m - MARK_PRIOR_WEIGHT * (images.shape[0] - 1) * mark_log_prior()
 
 
-def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True) -> torch.Tensor:
-    """Multi-view log-probability of each prompt: images [V, 3, H, W] of one object → scores [P] for each prompt."""
-    s, c, m = multi_view_log_probs(model, images)  # [6], [7], [8]
+def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True, cameras=None) -> torch.Tensor:
+    """Multi-view log-probability of each prompt: images [V, 3, H, W] of one object (from ``cameras`` [V]) → scores [P] for each prompt."""
+    s, c, m = multi_view_log_probs(model, images, cameras)  # [6], [7], [8]
     scores = []
     for p in prompts:
         v = s[SHAPES.index(p.shape)]
@@ -110,9 +144,9 @@ def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[T
     return torch.stack(scores)
 
 
-def judge(model: ToyEvaluator, images: torch.Tensor) -> dict:
-    """The evaluator's verdict on views [V, 3, H, W] of one object: shape, colour, mark (or None)."""
-    s, c, m = multi_view_log_probs(model, images)
+def judge(model: ToyEvaluator, images: torch.Tensor, cameras=None) -> dict:
+    """The evaluator's verdict on views [V, 3, H, W] of one object (from ``cameras`` [V]): shape, colour, mark (or None)."""
+    s, c, m = multi_view_log_probs(model, images, cameras)
     mk = int(m.argmax())
     return {"shape": SHAPES[int(s.argmax())], "colour": COLOURS[int(c.argmax())], "mark": COLOURS[mk - 1] if mk else None}
 
@@ -130,7 +164,10 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
         raise UserError(f"the evaluator's weights are corrupt ({e})") from e
     if "colour_head.weight" not in tensors:
         raise UserError(f"{path} is not evaluator weights (no colour_head.weight)")
-    model = ToyEvaluator(colour_width=tensors["colour_head.weight"].shape[1] // 4)  # the colour branch's width, from its head
+    camera = "camera_attention.0.weight" in tensors
+    # the colour branch's width, from its head (whose input is [mean, two camera poolings, camera] with the camera)
+    colour_width = (tensors["colour_head.weight"].shape[1] - CAMERA_DIM) // 12 if camera else tensors["colour_head.weight"].shape[1] // 4
+    model = ToyEvaluator(colour_width=colour_width, camera=camera)
     load_state_strict(model, tensors, "evaluator")
     return model.eval().requires_grad_(False)
 
@@ -140,8 +177,9 @@ VISIBLE_PIXELS = 8
 
 
 def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, with_mark_pixels=False):
-    """Renders with extra jitter (wider light cone and background range, slight scale changes),
-    or, with ``jitter=False``, exactly as toyworld.md samples them.
+    """Renders [B, 3, 32, 32], textureless flags [B] and their cameras' features [B, 6], with extra
+    jitter (wider light cone and background range, slight scale changes), or, with ``jitter=False``,
+    exactly as toyworld.md samples them.
 
     With ``with_mark_pixels``, also the visible pixels of each object's mark and of its body ([B] each,
     from a second render without the mark: the mark is where the two differ)."""
@@ -160,11 +198,12 @@ def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, w
             sub = Cameras(cams.azimuth_deg[idx], cams.elevation_deg[idx], cams.distance[idx])
             imgs[idx] = renderer.render([items[i] for i in idx], sub, lights[idx], bgs[idx], textureless=flag)
     x = torch.from_numpy(imgs[..., :3]).permute(0, 3, 1, 2).contiguous()
+    cam = evaluator_camera(cams)
     if not with_mark_pixels:
-        return x, torch.tensor(tex)
+        return x, torch.tensor(tex), cam
     # The colour rows of imgs are the marked renders already; the textureless rows' counts are never used.
     mark, body = mark_and_body_pixels(renderer, items, cams, lights, bgs, marked=imgs)
-    return x, torch.tensor(tex), mark, body
+    return x, torch.tensor(tex), cam, mark, body
 
 
 def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds, marked: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -193,7 +232,7 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 
 
 def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1234, colour_width: int = 16,
-                    marked_share: float | None = None) -> dict:
+                    marked_share: float | None = None, camera: bool = False) -> dict:
     """Train the evaluator; returns its held-out accuracy (fresh renders of a seed never used in training).
 
     ``marked_share``: that share of each batch shows a marked cube or sphere (None: a cube or sphere is
@@ -206,19 +245,19 @@ def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1
     rng = random.Random(seed)
     gen = torch.Generator().manual_seed(seed)
     renderer = ToyRenderer(size=EVAL_RESOLUTION, max_batch=batch)
-    model = ToyEvaluator(colour_width=colour_width)
+    model = ToyEvaluator(colour_width=colour_width, camera=camera)
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=2e-3, total_steps=steps, pct_start=0.1)
     ce = nn.CrossEntropyLoss(reduction="none")
     t0 = time.time()
     for step in range(steps):
         objs = sample_objects(batch, rng, mark_probability=0.5, marked_share=marked_share)
-        x, tex = _jittered_batch(renderer, objs, gen, rng)
+        x, tex, cam = _jittered_batch(renderer, objs, gen, rng)
         x = _augment(x, gen)
         ys = torch.tensor([SHAPES.index(o.shape) for o in objs])
         yc = torch.tensor([COLOURS.index(o.colour) for o in objs])
         ym = torch.tensor([COLOURS.index(o.mark) + 1 if o.mark else 0 for o in objs])
-        ls, lc, lm = model(x, gamma=torch.exp(0.5 * torch.randn(batch, generator=gen)))  # gamma ~ logN(0, 0.5)
+        ls, lc, lm = model(x, cam, gamma=torch.exp(0.5 * torch.randn(batch, generator=gen)))  # gamma ~ logN(0, 0.5)
         keep = (~tex).float()
         loss = ce(ls, ys).mean() + (keep * (ce(lc, yc) + ce(lm, ym))).sum() / keep.sum().clamp_min(1)
         opt.zero_grad()
@@ -252,8 +291,8 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
     with torch.no_grad():
         for i in range(0, n, 100):
             chunk = objs[i : i + 100]
-            x, tex, mark_px, body_px = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_mark_pixels=True)
-            ls, lc, lm = model(x)
+            x, tex, cam, mark_px, body_px = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_mark_pixels=True)
+            ls, lc, lm = model(x, cam if model.uses_camera else None)
             for k, o in enumerate(chunk):
                 correct["shape"] += int(ls[k].argmax()) == SHAPES.index(o.shape)
                 if tex[k]:
@@ -291,6 +330,8 @@ if __name__ == "__main__":
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--colour-width", type=int, default=16, help="channels of the colour branch's first block")
     ap.add_argument("--marked-share", type=float, default=None, help="share of marked objects per batch (default: 1/6)")
+    ap.add_argument("--camera", action="store_true", help="the colour branch also sees the camera (camera-pooled features)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    print(json.dumps(train_evaluator(args.out, steps=args.steps, colour_width=args.colour_width, marked_share=args.marked_share), indent=2))
+    print(json.dumps(train_evaluator(args.out, steps=args.steps, colour_width=args.colour_width, marked_share=args.marked_share,
+                                     camera=args.camera), indent=2))

@@ -158,10 +158,11 @@ def evaluate_toy_mesh(mesh, prompt: ToyPrompt, evaluator=None, n: int = 100000, 
         truth = prompt_albedo(prompt, pts, normals)
         out["albedo_error"] = float(np.abs(cols - truth).mean())
     if evaluator is not None:
+        from meshfusion.cameras import four_views
         from meshfusion.eval.evaluator import judge
 
         views = four_view_images(mesh)  # [4, 3, 32, 32]: the verdict and R@1 see the same renders
-        out["judged"] = judge(evaluator, views)
+        out["judged"] = judge(evaluator, views, four_views())
         out["shape_right"] = out["judged"]["shape"] == prompt.shape
         out["colour_right"] = prompt.colour is None or out["judged"]["colour"] == prompt.colour
         out |= r_precision(views, four_view_images(mesh, textureless=True), prompt, evaluator)
@@ -186,13 +187,15 @@ def r_precision(views, textureless_views, prompt: ToyPrompt, evaluator) -> dict:
 
     views [4, 3, H, W]: the colour renders, which rank all plain and marked toy prompts;
     textureless_views [4, 3, H, W]: shading only, which rank the six shapes.
+    Both are seen from cameras.four_views() (front, side, back, overhead).
     """
+    from meshfusion.cameras import four_views
     from meshfusion.eval.evaluator import prompt_log_scores
     from meshfusion.toyworld.world import SHAPES, marked_prompts, plain_prompts
 
     everything = plain_prompts() + marked_prompts()
-    scores = prompt_log_scores(evaluator, views, everything)
+    scores = prompt_log_scores(evaluator, views, everything, cameras=four_views())
     colour_hit = everything[int(scores.argmax())] == prompt.without_view()
     shapes = [ToyPrompt(s) for s in SHAPES]
-    tex = prompt_log_scores(evaluator, textureless_views, shapes, use_colour=False)
+    tex = prompt_log_scores(evaluator, textureless_views, shapes, use_colour=False, cameras=four_views())
     return {"r_at_1_colour": float(colour_hit), "r_at_1_textureless": float(shapes[int(tex.argmax())].shape == prompt.shape)}
