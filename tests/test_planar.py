@@ -4,8 +4,9 @@ import numpy as np
 import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
-from meshfusion.mesh.planar import (edge_adjacent_faces, find_planar_regions, flatten_onto_planes, project_to_planes,
-                                    relax_within_planes, solidity)
+from meshfusion.mesh.planar import (SOFT_RIM_DEG, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes,
+                                    project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
+                                    smoothed_normals, solidity)
 
 
 def _bumpy(mesh: trimesh.Trimesh, amplitude: float, seed: int = 0) -> trimesh.Trimesh:
@@ -80,6 +81,39 @@ def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
     assert turned_over(out) == 0
     np.testing.assert_allclose(out[centre], [2.0, 2.0, 0.0], atol=1e-6)  # the mean of its neighbours
     np.testing.assert_array_equal(np.delete(out, centre, axis=0), np.delete(v, centre, axis=0))  # the rest stays
+
+
+def test_faces_rings_out_of_one_face_of_a_strip():
+    # a strip of 6 triangles, each sharing an edge with the next
+    f = np.array([[i, i + 1, i + 2] for i in range(6)])
+    assert faces_rings_out(f, np.array([2]), 1).tolist() == [1, 3]
+    assert faces_rings_out(f, np.array([2]), 2).tolist() == [0, 4]
+    assert faces_rings_out(f, np.array([0, 1]), 3).tolist() == [4]
+
+
+def _bottom_region(mesh: trimesh.Trimesh, max_angle_deg: float = 20.0) -> np.ndarray:
+    """face_region [F]: 0 for the faces whose normal is within max_angle_deg of −y, else −1."""
+    down = mesh.face_normals @ np.array([0.0, -1.0, 0.0]) > np.cos(np.radians(max_angle_deg))
+    return np.where(down, 0, -1)
+
+
+def test_a_domes_bottom_has_a_soft_rim_and_settles_inward_a_boxs_bottom_does_not():
+    for mesh, soft in ((trimesh.creation.icosphere(subdivisions=4, radius=0.5), True), (_cube(), False)):
+        v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+        region = _bottom_region(mesh)
+        members = np.flatnonzero(region == 0)
+        heights = v[np.unique(f[members].ravel())] @ np.array([0.0, -1.0, 0.0])
+        plane = np.array([[0.0, -1.0, 0.0, float(heights.mean())]])
+        normals = smoothed_normals(v, f)
+        angle = rim_angle_deg(f, members, plane[0, :3], normals, mesh.area_faces)
+        assert (angle < SOFT_RIM_DEG) == soft, angle
+        settled, moved = settle_soft_rimmed_planes(v, f, region, plane, normals)
+        assert moved == int(soft)
+        if soft:  # the sphere's cap spans heights 0.47–0.5: the plane moves up towards the cap's rim
+            assert abs(settled[0, 3] - np.quantile(heights, 0.05)) < 1e-12 and settled[0, 3] < plane[0, 3] - 0.005
+        else:
+            assert abs(angle - 90) < 5
+            np.testing.assert_array_equal(settled, plane)
 
 
 def test_bumpy_cube_has_six_sides():

@@ -34,6 +34,7 @@ class PlanarSettings:
     max_move: float = 0.05
     absorb_angle_deg: float = 45.0
     absorb_distance: float = 0.02
+    settle_soft_rims: bool = True  # soft-rimmed flat sides go to their inward 5% quantile (planar.settle_soft_rimmed_planes)
 
 
 def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> PlanarSettings | None:
@@ -199,6 +200,9 @@ def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tupl
     dense_region, planes = pl.find_planar_regions(
         dense_v, dense_f, settings.max_angle_deg, settings.min_area_fraction, settings.max_deviation * diag, normals=normals
     )
+    soft_rims = 0
+    if len(planes) and settings.settle_soft_rims:
+        planes, soft_rims = pl.settle_soft_rimmed_planes(dense_v, dense_f, dense_region, planes, normals)
     if len(planes) and settings.absorb_angle_deg > 0:
         dense_region = pl.absorb_into_regions(
             dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag, normals=normals
@@ -206,6 +210,7 @@ def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tupl
     areas = face_areas(dense_v, dense_f)
     report = {
         "regions": int(len(planes)),
+        "soft_rimmed_regions": soft_rims,
         "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
     }
     if len(planes) == 0:

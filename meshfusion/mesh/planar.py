@@ -29,6 +29,11 @@ SMOOTHING_SIGMA = 0.3
 MIN_SOLIDITY = 0.6
 # Rounds of letting go of the plane the vertices of faces that flattening turned over or made cross.
 FREEING_ROUNDS = 5
+# A flat side whose surroundings, two rings of faces out, still lean less than this from its normal
+# fades into a rounded surface instead of meeting it at an edge (settle_soft_rimmed_planes).
+SOFT_RIM_DEG = 35.0
+SOFT_RIM_RINGS = 2
+SOFT_RIM_QUANTILE = 0.05
 
 
 @dataclass
@@ -203,6 +208,56 @@ def drop_shallow_creases(
     renumber = np.full(len(planes) + 1, -1, dtype=np.int64)
     renumber[keep] = np.arange(len(keep))
     return renumber[face_region], planes[keep]  # face_region -1 indexes renumber[-1] = -1
+
+
+def faces_rings_out(faces: np.ndarray, members: np.ndarray, rings: int) -> np.ndarray:
+    """Indices of the faces exactly `rings` shared-edge steps away from the faces `members` [K] (faces [F, 3])."""
+    indptr, neighbours = edge_adjacent_faces(faces)
+    seen = np.zeros(len(faces), dtype=bool)
+    seen[members] = True
+    frontier = np.asarray(members, dtype=np.int64)
+    for _ in range(rings):
+        step = np.concatenate([neighbours[indptr[f] : indptr[f + 1]] for f in frontier]) if len(frontier) else frontier
+        frontier = np.unique(step[~seen[step]])
+        seen[frontier] = True
+    return frontier
+
+
+def rim_angle_deg(faces: np.ndarray, members: np.ndarray, normal: np.ndarray, normals: np.ndarray, areas: np.ndarray,
+                  rings: int = SOFT_RIM_RINGS) -> float:
+    """Area-weighted mean angle between a region's plane normal [3] and the normals [F, 3] of the faces
+    `rings` steps outside it: about 90° around a box's side, 20–35° around the flat bottom of a dome."""
+    ring = faces_rings_out(faces, members, rings)
+    if len(ring) == 0:
+        return 180.0
+    mean_cos = float((normals[ring] @ normal * areas[ring]).sum() / max(float(areas[ring].sum()), 1e-30))
+    return float(np.degrees(np.arccos(np.clip(mean_cos, -1.0, 1.0))))
+
+
+def settle_soft_rimmed_planes(
+    vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """planes [R, 4] with the offset of each soft-rimmed region moved inward to the SOFT_RIM_QUANTILE
+    of its vertices' heights, and how many were moved.
+
+    A flat side with a soft rim (``rim_angle_deg`` < SOFT_RIM_DEG) is the flattened bottom of a
+    rounded bulge. SDS under the toy prior leaves such bulges under cones and cylinders: the prior's
+    samples reach lower than the object (docs/stage1_experiments.md), and over the default bench's
+    stage-2 meshes their least-squares base planes lay 0.04–0.08 below the true base. There the
+    least-squares plane would spread the bulge's lowest level over the whole base; the inward
+    quantile keeps the base at the top of the bulge's bottom. Sides that meet their neighbours at an
+    edge (a box's, a cylinder's top) keep their least-squares plane."""
+    _, areas = _normals_areas(vertices, faces)
+    planes = planes.copy()
+    moved = 0
+    for r in range(len(planes)):
+        members = np.flatnonzero(face_region == r)
+        if rim_angle_deg(faces, members, planes[r, :3], normals, areas) >= SOFT_RIM_DEG:
+            continue
+        heights = vertices[np.unique(faces[members].ravel())] @ planes[r, :3]
+        planes[r, 3] = float(np.quantile(heights, SOFT_RIM_QUANTILE))
+        moved += 1
+    return planes, moved
 
 
 def absorb_into_regions(
