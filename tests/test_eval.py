@@ -191,6 +191,7 @@ def test_the_evaluator_loads_with_its_colour_branchs_width(tmp_path):
     model = ToyEvaluator(colour_width=8).eval()
     save_checkpoint(tmp_path / "ev.safetensors", dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
     loaded = load_evaluator(tmp_path / "ev.safetensors")
+    assert not loaded.uses_camera and abs(loaded.marked_share - 1 / 6) < 1e-12  # weights without the share: the default
     x = torch.rand(2, 3, 32, 32)
     with torch.no_grad():
         for a, b in zip(model(x), loaded(x)):
@@ -205,9 +206,9 @@ def test_a_camera_aware_evaluator_round_trips_and_refuses_a_view_without_its_cam
 
     torch.manual_seed(0)
     model = ToyEvaluator(colour_width=8, camera=True).eval()
-    save_checkpoint(tmp_path / "ev.safetensors", dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
+    save_checkpoint(tmp_path / "ev.safetensors", dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator", "marked_share": 0.5})
     loaded = load_evaluator(tmp_path / "ev.safetensors")
-    assert loaded.uses_camera
+    assert loaded.uses_camera and loaded.marked_share == 0.5  # the multi-view verdict's mark prior
     x, cam = torch.rand(2, 3, 32, 32), torch.randn(2, 6)
     with torch.no_grad():
         for a, b in zip(model(x, cam), loaded(x, cam)):

@@ -65,6 +65,7 @@ class ToyEvaluator(nn.Module):
     def __init__(self, width: int = 32, colour_width: int = 16, camera: bool = False):
         super().__init__()
         self.uses_camera = camera
+        self.marked_share = MARKED_SHARE_IN_TRAINING  # of its training images; set from the checkpoint by load_evaluator
         self.shape_features = _cnn(1, width)
         self.colour_features = _cnn(3, colour_width, pooled=not camera)
         head_in = 4 * colour_width
@@ -96,18 +97,18 @@ def evaluator_camera(cameras) -> torch.Tensor:
 
 
 MARKED_SHARE_IN_TRAINING = 1 / 6
-"""The share of marked objects among the shipped evaluator's training images (a cube or sphere marked with
-probability 0.5; an evaluator trained with another ``--marked-share`` has another prior)."""
+"""The share of marked objects among an evaluator's training images by default (a cube or sphere marked
+with probability 0.5). One trained with another ``--marked-share`` keeps its share in its checkpoint."""
 
 
 MARK_PRIOR_WEIGHT = 0.5
 """The share of the naive-Bayes prior correction that multi_view_log_probs applies to the mark."""
 
 
-def mark_log_prior() -> torch.Tensor:
+def mark_log_prior(marked_share: float = MARKED_SHARE_IN_TRAINING) -> torch.Tensor:
     """log p(mark) [8] over the evaluator's training labels: no mark, or one of the 7 colours (uniform)."""
-    p = torch.full((len(COLOURS) + 1,), MARKED_SHARE_IN_TRAINING / len(COLOURS))
-    p[0] = 1 - MARKED_SHARE_IN_TRAINING
+    p = torch.full((len(COLOURS) + 1,), marked_share / len(COLOURS))
+    p[0] = 1 - marked_share
     return p.log()
 
 
@@ -127,7 +128,7 @@ def multi_view_log_probs(model: ToyEvaluator, images: torch.Tensor, cameras=None
     the full one (plain cubes gained marks) and 96% with half (every plain object unmarked)."""
     with torch.no_grad():
         s, c, m = (x.log_softmax(-1).sum(0) for x in model(images, _camera_input(model, cameras)))
-    return s, c, m - MARK_PRIOR_WEIGHT * (images.shape[0] - 1) * mark_log_prior()
+    return s, c, m - MARK_PRIOR_WEIGHT * (images.shape[0] - 1) * mark_log_prior(model.marked_share)
 
 
 def prompt_log_scores(model: ToyEvaluator, images: torch.Tensor, prompts: list[ToyPrompt], use_colour: bool = True, cameras=None) -> torch.Tensor:
@@ -159,7 +160,7 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
     if not path.exists():
         raise UserError(f"the evaluator's weights are missing ({path}); train them: python -m meshfusion.eval.evaluator --out {path}")
     try:
-        tensors, _ = load_checkpoint(path)
+        tensors, meta = load_checkpoint(path)
     except CheckpointError as e:
         raise UserError(f"the evaluator's weights are corrupt ({e})") from e
     if "colour_head.weight" not in tensors:
@@ -169,6 +170,7 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
     colour_width = (tensors["colour_head.weight"].shape[1] - CAMERA_DIM) // 12 if camera else tensors["colour_head.weight"].shape[1] // 4
     model = ToyEvaluator(colour_width=colour_width, camera=camera)
     load_state_strict(model, tensors, "evaluator")
+    model.marked_share = float(meta.get("marked_share", MARKED_SHARE_IN_TRAINING))
     return model.eval().requires_grad_(False)
 
 
@@ -271,7 +273,8 @@ def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1
            "spec_renders": evaluator_accuracy(model, renderer, seed=seed + 998, jitter=False),
            "held_out_combinations": evaluator_accuracy(model, renderer, seed=seed + 997, jitter=False, held_out_only=True)}
     acc["train_steps"], acc["train_seconds"] = steps, round(time.time() - t0, 1)
-    save_checkpoint(out, dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator"})
+    share = MARKED_SHARE_IN_TRAINING if marked_share is None else marked_share
+    save_checkpoint(out, dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator", "marked_share": share})
     atomic_write_text(Path(out).with_suffix(".json"), json.dumps(acc, indent=2) + "\n")
     return acc
 
