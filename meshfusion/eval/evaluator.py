@@ -10,7 +10,8 @@ Two branches. The shape branch sees only the image's luminance, standardised per
 unit deviation) and with a random gamma in training, so it cannot read shape off colour: with one
 RGB network, measured on the held-out combinations (never in training), "a purple torus" was named
 a torus in 0/100 renders and "an orange cone" a cone in 26/100, because each colour had been seen
-with the other shapes only. The colour branch sees RGB and predicts body colour and mark.
+with the other shapes only. The colour branch sees RGB and predicts body colour and mark. With ``camera=True`` it also sees the
+view's camera (docs/prior_experiments.md: a better judge of marked renders, not shipped).
 """
 
 from __future__ import annotations
@@ -49,6 +50,11 @@ def standardised_luminance(images: torch.Tensor, gamma: torch.Tensor | None = No
     if gamma is not None:
         y = y.clamp_min(1e-4) ** gamma.view(-1, 1, 1, 1)
     return (y - y.mean(dim=(2, 3), keepdim=True)) / y.std(dim=(2, 3), keepdim=True).clamp_min(1e-3)
+
+
+MARKED_SHARE_IN_TRAINING = 1 / 6
+"""The share of marked objects among an evaluator's training images by default (a cube or sphere marked
+with probability 0.5). One trained with another ``--marked-share`` keeps its share in its checkpoint."""
 
 
 MAP_SIZE = EVAL_RESOLUTION // 4  # the colour branch's feature map is 8×8
@@ -94,11 +100,6 @@ class ToyEvaluator(nn.Module):
 def evaluator_camera(cameras) -> torch.Tensor:
     """camera_features [B, 6] of meshfusion.cameras.Cameras, the camera input of a camera-aware evaluator."""
     return camera_features(cameras.azimuth_deg, cameras.elevation_deg, cameras.distance)
-
-
-MARKED_SHARE_IN_TRAINING = 1 / 6
-"""The share of marked objects among an evaluator's training images by default (a cube or sphere marked
-with probability 0.5). One trained with another ``--marked-share`` keeps its share in its checkpoint."""
 
 
 MARK_PRIOR_WEIGHT = 0.5
