@@ -220,6 +220,32 @@ def test_a_camera_aware_evaluator_round_trips_and_refuses_a_view_without_its_cam
         loaded(x)
 
 
+def test_the_multi_view_verdict_uses_the_views_cameras_and_the_evaluators_marked_share():
+    import torch
+
+    from meshfusion.cameras import four_views
+    from meshfusion.eval.evaluator import ToyEvaluator, evaluator_camera, judge, mark_log_prior, multi_view_log_probs, prompt_log_scores
+    from meshfusion.toyworld.world import ToyPrompt
+
+    torch.manual_seed(0)
+    model = ToyEvaluator(colour_width=8, camera=True).eval()
+    views, cams = torch.rand(4, 3, 32, 32), four_views()
+    with torch.no_grad():
+        direct = [x.log_softmax(-1).sum(0) for x in model(views, evaluator_camera(cams))]
+    s, c, m = multi_view_log_probs(model, views, cams)
+    torch.testing.assert_close(s, direct[0])
+    torch.testing.assert_close(c, direct[1])
+    torch.testing.assert_close(m, direct[2] - 0.5 * 3 * mark_log_prior(1 / 6))
+    model.marked_share = 0.5  # as load_evaluator sets it from the checkpoint
+    torch.testing.assert_close(multi_view_log_probs(model, views, cams)[2], direct[2] - 0.5 * 3 * mark_log_prior(0.5))
+    # judge and prompt_log_scores pass the cameras on (without them this evaluator refuses)
+    assert judge(model, views, cams)["shape"] in ("cube", "sphere", "cylinder", "cone", "pyramid", "torus")
+    cube = ToyPrompt("cube", "red")
+    assert torch.isclose(prompt_log_scores(model, views, [cube], cameras=cams)[0], s[0] + c[0] + multi_view_log_probs(model, views, cams)[2][0])
+    with pytest.raises(ValueError, match="camera"):
+        judge(model, views)
+
+
 @pytest.mark.parametrize("caption, mark", [("a white cube with a red front", "red"), ("a white cube", None),
                                            ("a blue sphere with a yellow front", "yellow"), ("a green cube", None)])
 def test_the_four_view_verdict_credits_a_mark_only_one_view_sees(caption, mark):

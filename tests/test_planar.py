@@ -98,7 +98,7 @@ def _bottom_region(mesh: trimesh.Trimesh, max_angle_deg: float = 20.0) -> np.nda
 
 
 def test_a_domes_bottom_has_a_soft_rim_and_settles_inward_a_boxs_bottom_does_not():
-    for mesh, soft in ((trimesh.creation.icosphere(subdivisions=4, radius=0.5), True), (_cube(), False)):
+    for mesh, soft in ((trimesh.creation.icosphere(subdivisions=4, radius=0.5), True), (_bumpy(_cube(), 0.01), False)):
         v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
         region = _bottom_region(mesh)
         members = np.flatnonzero(region == 0)
@@ -114,6 +114,21 @@ def test_a_domes_bottom_has_a_soft_rim_and_settles_inward_a_boxs_bottom_does_not
         else:
             assert abs(angle - 90) < 5
             np.testing.assert_array_equal(settled, plane)
+
+
+def test_clean_mesh_raises_a_domes_flat_bottom_to_its_soft_rim():
+    """A sphere cut flat at y = −0.45: its base fades into the sphere (a soft rim), so stage 3 puts
+    the base's plane at its region's inward 5% quantile, higher than the least-squares plane."""
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.5)
+    v = np.asarray(sphere.vertices).copy()
+    v[:, 1] = np.maximum(v[:, 1], -0.45)
+    dome = trimesh.Trimesh(v, sphere.faces, process=False)
+    settled = clean_mesh(dome, 0.01, planar=PlanarSettings())
+    least_squares = clean_mesh(dome, 0.01, planar=PlanarSettings(settle_soft_rims=False))
+    assert settled.report["planar"]["regions"] == 1 and settled.report["planar"]["soft_rimmed_regions"] == 1
+    assert least_squares.report["planar"]["soft_rimmed_regions"] == 0
+    base = lambda r: float(np.asarray(r.mesh.vertices)[:, 1].min())  # noqa: E731
+    assert base(settled) > base(least_squares) + 0.005
 
 
 def test_bumpy_cube_has_six_sides():

@@ -245,8 +245,9 @@ def settle_soft_rimmed_planes(
     samples reach lower than the object (docs/stage1_experiments.md), and over the default bench's
     stage-2 meshes their least-squares base planes lay 0.04–0.08 below the true base. There the
     least-squares plane would spread the bulge's lowest level over the whole base; the inward
-    quantile keeps the base at the top of the bulge's bottom. Sides that meet their neighbours at an
-    edge (a box's, a cylinder's top) keep their least-squares plane."""
+    quantile keeps the base at the top of the bulge's bottom. Only the measured rim angle decides:
+    sides that meet their neighbours at an edge (a box's, a cylinder's top) keep their least-squares
+    plane, but a rounded cube bottom can qualify too (2 of the 7 default cubes had one)."""
     _, areas = _normals_areas(vertices, faces)
     planes = planes.copy()
     moved = 0

@@ -50,7 +50,7 @@ class ToyPrior(Prior):
     def __init__(self, device: str = "cpu", weights: Path | None = None, use_camera: bool = True, frozen_graph: bool = True):
         self.device = torch.device(device)
         # channels-last: oneDNN's convolutions skip a layout reorder per call (a frozen batch-2 call at
-        # 32², 2 threads: 15.9 → 12.2 ms in the seventeenth session)
+        # 32², 2 threads, interleaved with the old layout: 12.6 → 11.7 ms, 4–8% in the seventeenth session)
         self.model = load_toy_model(weights).to(self.device).to(memory_format=torch.channels_last)
         self.alphas_cumprod = make_scheduler().alphas_cumprod.float().to(self.device)  # [1000]
         self.uses_camera = use_camera
