@@ -4,7 +4,7 @@ import numpy as np
 import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
-from meshfusion.mesh.planar import (SOFT_RIM_DEG, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes,
+from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes,
                                     project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
                                     smoothed_normals, solidity)
 
@@ -81,6 +81,17 @@ def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
     assert turned_over(out) == 0
     np.testing.assert_allclose(out[centre], [2.0, 2.0, 0.0], atol=1e-6)  # the mean of its neighbours
     np.testing.assert_array_equal(np.delete(out, centre, axis=0), np.delete(v, centre, axis=0))  # the rest stays
+
+
+def test_collapse_short_edges_merges_an_edge_flattened_to_a_point():
+    # a fan of 4 triangles around vertex 0 on a square; vertex 5 was projected onto vertex 1's corner
+    v = np.array([[0.5, 0.5, 0], [0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [1e-9, 0, 0]], dtype=np.float64)
+    f = np.array([[0, 5, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1], [0, 1, 5]])
+    out, n = collapse_short_edges(v, f, 1e-6)
+    assert n == 1
+    assert out.tolist() == [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]]  # 5 became 1; the sliver [0, 1, 5] is gone
+    same, none = collapse_short_edges(v, f, 1e-12)
+    assert none == 0 and same is f
 
 
 def test_faces_rings_out_of_one_face_of_a_strip():

@@ -37,6 +37,9 @@ class PlanarSettings:
     settle_soft_rims: bool = True  # soft-rimmed flat sides go to their inward 5% quantile (planar.settle_soft_rimmed_planes)
 
 
+SHORT_EDGE = 1e-4  # edges of the flattened mesh shorter than this fraction of the diagonal are collapsed
+
+
 def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> PlanarSettings | None:
     """The PlanarSettings of stage 3's config keys (flatten_planes, planar_angle_deg, planar_max_move)."""
     return PlanarSettings(max_angle_deg=max_angle_deg, max_move=max_move) if flatten else None
@@ -225,8 +228,9 @@ def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tupl
     }
     if res.gave_up:
         return None, report
+    flat_f, report["collapsed_edges"] = pl.collapse_short_edges(res.vertices, f, SHORT_EDGE * diag)
     colors = _vertex_colors(first.mesh)
-    return trimesh.Trimesh(res.vertices, f, vertex_colors=colors, process=False), report
+    return trimesh.Trimesh(res.vertices, flat_f, vertex_colors=colors, process=False), report
 
 
 def clean_mesh(
