@@ -268,22 +268,18 @@ def collapse_short_edges(vertices: np.ndarray, faces: np.ndarray, min_length: fl
     Projection onto two or three planes can put both ends of an edge on the same line or corner.
     Such a zero-length edge made every simplification of one flattened cube leave two faces touching
     there (112 to 450 faces), so the final check kept it unsimplified (540 faces instead of 78)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
     short = e[np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1) < min_length]
     if len(short) == 0:
         return faces, 0
-    parent = np.arange(len(vertices))
-
-    def root(x: int) -> int:
-        while parent[x] != x:
-            x = parent[x]
-        return x
-
-    for a, b in short:
-        ra, rb = root(int(a)), root(int(b))
-        if ra != rb:
-            parent[max(ra, rb)] = min(ra, rb)
-    merged = np.array([root(i) for i in range(len(vertices))])[faces]
+    n = len(vertices)
+    _, label = connected_components(coo_matrix((np.ones(len(short)), (short[:, 0], short[:, 1])), shape=(n, n)), directed=False)
+    lowest = np.full(label.max() + 1, n)
+    np.minimum.at(lowest, label, np.arange(n))  # each group of merged vertices becomes its lowest-numbered one
+    merged = lowest[label][faces]
     keep = (merged[:, 0] != merged[:, 1]) & (merged[:, 1] != merged[:, 2]) & (merged[:, 2] != merged[:, 0])
     return merged[keep], int(len(np.unique(np.sort(short, axis=1), axis=0)))
 
