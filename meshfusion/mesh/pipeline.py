@@ -38,6 +38,15 @@ class PlanarSettings:
 
 
 SHORT_EDGE = 1e-4  # edges of the flattened mesh shorter than this fraction of the diagonal are collapsed
+# Colour boundaries (meshfusion.mesh.colour_fit): faces whose fitted colour misses the cleaned mesh's
+# by more than COLOUR_TOL on average, where that colour spans at least COLOUR_CONTRAST (colours in
+# [0, 1]), are split, down to edges of COLOUR_MIN_EDGE of the diagonal, in up to COLOUR_ROUNDS rounds.
+# On the marked cubes of the eighteenth session (docs/stage3_colour.md) a 0.3 contrast told the red
+# front's edges from the colour noise of plain objects, which then keep their face counts.
+COLOUR_TOL = 0.05
+COLOUR_CONTRAST = 0.3
+COLOUR_MIN_EDGE = 0.02
+COLOUR_ROUNDS = 6
 
 
 def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> PlanarSettings | None:
@@ -253,11 +262,11 @@ def clean_mesh(
     """
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
-        return first
+        return fit_colours(first, first.cleaned, max_faces)
     flat, planar_report = flatten_planar_regions(first, planar)
     first.report["planar"] = planar_report
     if flat is None:
-        return first
+        return fit_colours(first, first.cleaned, max_faces)
     second = clean_and_simplify(flat, max_error, max_faces, 0.0)
     report = first.report | {
         "faces_before_flattening": first.report["faces_out"],
@@ -267,7 +276,44 @@ def clean_mesh(
         "hausdorff_vs_flattened_relative": second.report["hausdorff_vs_cleaned_relative"],
     }
     report["seconds"] = {k: v + second.report["seconds"].get(k, 0.0) for k, v in first.report["seconds"].items()}
-    return CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned)
+    return fit_colours(CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned), first.cleaned, max_faces)
+
+
+def fit_colours(result: CleanResult, source: "trimesh.Trimesh", max_faces: int | None) -> CleanResult:  # noqa: F821
+    """`result` with its vertex colours fitted to `source`'s (the cleaned, dense mesh) over the whole
+    surface, and the faces along colour boundaries split (meshfusion.mesh.colour_fit); unchanged
+    when the mesh has no colours. report["colours"] says what was split."""
+    import trimesh
+
+    from meshfusion.mesh.colour_fit import refine_colour_boundaries
+
+    src_c = _vertex_colors(source)
+    if src_c is None or _vertex_colors(result.mesh) is None:
+        return result
+    t0 = time.perf_counter()
+    src_v, src_f = np.asarray(source.vertices, dtype=np.float64), np.asarray(source.faces, dtype=np.int64)
+    src_rgb = src_c[:, :3].astype(np.float64) / 255.0
+    query = SurfaceQuery(src_v, src_f)
+
+    def colour_at(points: np.ndarray) -> np.ndarray:
+        _, fid, bary = query.closest(points)
+        return np.einsum("nk,nkc->nc", bary, src_rgb[src_f[fid]])
+
+    v, f = np.asarray(result.mesh.vertices, dtype=np.float64), np.asarray(result.mesh.faces, dtype=np.int64)
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    fit = refine_colour_boundaries(v, f, colour_at, COLOUR_TOL, COLOUR_CONTRAST, COLOUR_MIN_EDGE * diag, COLOUR_ROUNDS, max_faces)
+    rgb = np.clip(np.round(fit.colours * 255.0), 0, 255).astype(np.uint8)
+    alpha = np.full((len(rgb), 1), 255, dtype=np.uint8)
+    mesh = trimesh.Trimesh(fit.vertices, fit.faces, vertex_colors=np.concatenate([rgb, alpha], axis=1), process=False)
+    report = dict(result.report)
+    report["colours"] = {"split_edges": fit.split_edges, "rounds": fit.rounds, "faces_before": int(len(f)),
+                         "mean_residual": float(fit.residual.mean()) if len(fit.residual) else 0.0}
+    report["faces_out"], report["vertices_out"] = int(len(fit.faces)), int(len(fit.vertices))
+    seconds = dict(report.get("seconds", {}))
+    seconds["colour_fit"] = time.perf_counter() - t0
+    seconds["total"] = seconds.get("total", 0.0) + seconds["colour_fit"]
+    report["seconds"] = seconds
+    return CleanResult(mesh=mesh, report=report, cleaned=result.cleaned)
 
 
 def clean_and_simplify(mesh, max_error: float, max_faces: int | None, min_component_fraction: float) -> CleanResult:
