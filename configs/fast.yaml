@@ -2,13 +2,9 @@
 # Stage 1: 150 steps of 4 cameras from the dense blob (5), which converges in few steps but keeps a
 # torus's hole closed; a learning rate of 0.15 (3x default's) lets so few steps get there
 # (docs/stage1_experiments.md).
-# Marked prompts keep their mark from the first step (body_first_fraction 0): at fast's 150 steps
-# drawing the body first gained nothing (the marked cube 0.109 -> 0.106) and tipped 2 of 5 seeds of
-# the stability suite's no-view-prompt control over the fill threshold.
 stage1:
   steps: 150
   lr: 0.15
-  body_first_fraction: 0.0
   blob_density: 5.0
   dark_background_fraction: 0.0
   checkpoint_every: 50

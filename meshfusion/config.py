@@ -70,8 +70,8 @@ class Stage1Config:
     """Clip each image's SDS gradient norm to this (0: no clipping)."""
     view_prompts: bool = True
     """Append the view word (front/side/back/overhead) of each camera to the prompt (DreamFusion §3.2)."""
-    body_first_fraction: float = 0.7
-    """The first fraction of the steps use the prompt without its mark ("a white cube" for "a white cube with a red front"; toy prior only): the toy prior's samples of marked prompts are blown-out blobs, and a shape drawn from them is a slab (docs/stage1_experiments.md). 0: the full prompt throughout."""
+    body_first_fraction: float = 0.0
+    """The first fraction of the steps use the prompt without its mark ("a white cube" for "a white cube with a red front"; toy prior only), the rest the full prompt. 0 (since the eighteenth session): with prior D the full prompt from the first step paints the mark, on the front in 9 of 10 default seeds after stage 2; drawing the body first for 20% or 70% of the steps left the mark unpainted in every seed tried (docs/stage1_experiments.md). Kept for priors whose marked samples have no shape (the second prior's were blown-out blobs, and a shape drawn from them was a slab)."""
     camera_condition: bool = True
     """Give the toy prior the continuous camera too (MVDream-style); text-only priors ignore it."""
     albedo_probability: float = 0.2

@@ -2,8 +2,8 @@
 
 Each step renders ``views_per_step`` random toy-world cameras (toyworld.md distances and elevations,
 random grey backgrounds, lights near the camera), asks the frozen prior for the SDS gradient with the
-view-dependent prompt of each camera (for a marked object, the first ``body_first_fraction`` of the
-steps without its mark: the prior draws the plain object far better), and adds the regularisers
+view-dependent prompt of each camera (optionally, for a marked object, the first ``body_first_fraction``
+of the steps without its mark; off by default), and adds the regularisers
 (opacity sparsity, alpha entropy, DreamFusion's orientation loss, density TV). The grid grows
 coarse-to-fine (17³ → 33³ vertices), the t-range anneals downwards, the learning rate decays
 exponentially. A NaN/inf loss or parameter restores the last good state, halves the learning
