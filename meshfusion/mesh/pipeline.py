@@ -40,13 +40,15 @@ class PlanarSettings:
 SHORT_EDGE = 1e-4  # edges of the flattened mesh shorter than this fraction of the diagonal are collapsed
 # Colour boundaries (meshfusion.mesh.colour_fit): faces whose fitted colour misses the cleaned mesh's
 # by more than COLOUR_TOL on average, where that colour spans at least COLOUR_CONTRAST (colours in
-# [0, 1]), are split, down to edges of COLOUR_MIN_EDGE of the diagonal, in up to COLOUR_ROUNDS rounds.
-# On the marked cubes of the eighteenth session (docs/stage3_colour.md) a 0.3 contrast told the red
-# front's edges from the colour noise of plain objects, which then keep their face counts.
+# [0, 1]), are split, down to edges of COLOUR_MIN_EDGE of the diagonal, in up to COLOUR_ROUNDS
+# rounds, adding at most as many faces as the mesh had or COLOUR_MIN_EXTRA, whichever is more (and
+# never going over max_faces). On the eighteenth session's meshes (docs/stage3_colour.md) the two
+# conditions together split the marked cubes' red rims and left plain objects within 16 faces.
 COLOUR_TOL = 0.05
 COLOUR_CONTRAST = 0.3
 COLOUR_MIN_EDGE = 0.02
 COLOUR_ROUNDS = 6
+COLOUR_MIN_EXTRA = 256
 
 
 def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> PlanarSettings | None:
@@ -280,31 +282,34 @@ def clean_mesh(
 
 
 def fit_colours(result: CleanResult, source: "trimesh.Trimesh", max_faces: int | None) -> CleanResult:  # noqa: F821
-    """`result` with its vertex colours fitted to `source`'s (the cleaned, dense mesh) over the whole
-    surface, and the faces along colour boundaries split (meshfusion.mesh.colour_fit); unchanged
-    when the mesh has no colours. report["colours"] says what was split."""
+    """`result` with its vertex colours (RGBA) fitted to those of `source` (the cleaned, dense mesh)
+    over the whole surface, and the faces along colour boundaries split (meshfusion.mesh.colour_fit);
+    unchanged when either mesh has no colours. The splits do not move the surface, so it stays
+    closed, manifold and free of self-intersections. report["colours"] says what was split."""
     import trimesh
 
     from meshfusion.mesh.colour_fit import refine_colour_boundaries
 
-    src_c = _vertex_colors(source)
+    src_c = _vertex_colors(source)  # [Vs, 4] uint8
     if src_c is None or _vertex_colors(result.mesh) is None:
         return result
     t0 = time.perf_counter()
     src_v, src_f = np.asarray(source.vertices, dtype=np.float64), np.asarray(source.faces, dtype=np.int64)
-    src_rgb = src_c[:, :3].astype(np.float64) / 255.0
+    src_rgba = src_c.astype(np.float64) / 255.0  # [Vs, 4]
     query = SurfaceQuery(src_v, src_f)
 
     def colour_at(points: np.ndarray) -> np.ndarray:
+        """points [n, 3] -> RGBA [n, 4] in [0, 1] at the closest point of the source."""
         _, fid, bary = query.closest(points)
-        return np.einsum("nk,nkc->nc", bary, src_rgb[src_f[fid]])
+        return np.einsum("nk,nkc->nc", bary, src_rgba[src_f[fid]])
 
     v, f = np.asarray(result.mesh.vertices, dtype=np.float64), np.asarray(result.mesh.faces, dtype=np.int64)
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
-    fit = refine_colour_boundaries(v, f, colour_at, COLOUR_TOL, COLOUR_CONTRAST, COLOUR_MIN_EDGE * diag, COLOUR_ROUNDS, max_faces)
-    rgb = np.clip(np.round(fit.colours * 255.0), 0, 255).astype(np.uint8)
-    alpha = np.full((len(rgb), 1), 255, dtype=np.uint8)
-    mesh = trimesh.Trimesh(fit.vertices, fit.faces, vertex_colors=np.concatenate([rgb, alpha], axis=1), process=False)
+    cap = len(f) + max(len(f), COLOUR_MIN_EXTRA)
+    cap = cap if max_faces is None else min(cap, max(max_faces, len(f)))
+    fit = refine_colour_boundaries(v, f, colour_at, COLOUR_TOL, COLOUR_CONTRAST, COLOUR_MIN_EDGE * diag, COLOUR_ROUNDS, cap)
+    rgba = np.clip(np.round(fit.colours * 255.0), 0, 255).astype(np.uint8)  # [V, 4]
+    mesh = trimesh.Trimesh(fit.vertices, fit.faces, vertex_colors=rgba, process=False)
     report = dict(result.report)
     report["colours"] = {"split_edges": fit.split_edges, "rounds": fit.rounds, "faces_before": int(len(f)),
                          "mean_residual": float(fit.residual.mean()) if len(fit.residual) else 0.0}
