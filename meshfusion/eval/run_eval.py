@@ -38,8 +38,9 @@ def _last_stage(record: dict) -> str | None:
 
 def _capacity(run_dir: Path, record: dict, stages: dict, mesh) -> dict:
     """What the run modelled against what the scene needs: field parameters and tets in use, and
-    the final faces against the fewest faces within stage 3's error bound (stage 3's own output
-    is that by construction; any other final mesh is simplified here to find out)."""
+    the final faces against the fewest faces within stage 3's error bound, plus the faces stage 3
+    adds along colour boundaries (stage 3's own output is that by construction; any other final
+    mesh is simplified here to find out)."""
     s3 = record["config"].get("stage3", {})
     max_error = float(s3.get("max_error", 0.005))
     out: dict = {"final_stage": _last_stage(record), "final_faces": int(len(mesh.faces)), "error_bound": max_error}
