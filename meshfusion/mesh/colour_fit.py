@@ -10,8 +10,9 @@ white. Here, instead:
 1. ``fit_vertex_colours``: the vertex colours are the least-squares fit (the L2 projection) of the
    dense mesh's colour over the whole simplified surface, sampled at fixed barycentric points of
    every face and weighted by area. Each face gets its residual (mean |fit − source|).
-2. ``refine_colour_boundaries``: faces whose residual is above a tolerance have their longest edge
-   split at its midpoint (both faces beside the edge are split, so the mesh stays closed and
+2. ``refine_colour_boundaries``: faces whose residual is above a tolerance, and over which the
+   source's colour spans at least a minimum contrast (so that colour noise is left alone), have
+   their longest edge split at its midpoint (both faces beside the edge are split, so the mesh stays closed and
    manifold; the surface itself does not move), and the colours are fitted again. A few rounds
    narrow the band over which a colour boundary blends to about the length of the shortest edge
    split, and leave evenly coloured parts (a plain object) as they are.
