@@ -264,11 +264,11 @@ def clean_mesh(
     """
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
-        return fit_colours(first, first.cleaned, max_faces)
+        return fit_colours(first, max_faces)
     flat, planar_report = flatten_planar_regions(first, planar)
     first.report["planar"] = planar_report
     if flat is None:
-        return fit_colours(first, first.cleaned, max_faces)
+        return fit_colours(first, max_faces)
     second = clean_and_simplify(flat, max_error, max_faces, 0.0)
     report = first.report | {
         "faces_before_flattening": first.report["faces_out"],
@@ -278,19 +278,20 @@ def clean_mesh(
         "hausdorff_vs_flattened_relative": second.report["hausdorff_vs_cleaned_relative"],
     }
     report["seconds"] = {k: v + second.report["seconds"].get(k, 0.0) for k, v in first.report["seconds"].items()}
-    return fit_colours(CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned), first.cleaned, max_faces)
+    return fit_colours(CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned), max_faces)
 
 
-def fit_colours(result: CleanResult, source: "trimesh.Trimesh", max_faces: int | None) -> CleanResult:  # noqa: F821
-    """`result` with its vertex colours (RGBA) fitted to those of `source` (the cleaned, dense mesh)
-    over the whole surface, and the faces along colour boundaries split (meshfusion.mesh.colour_fit);
+def fit_colours(result: CleanResult, max_faces: int | None) -> CleanResult:
+    """`result` with its vertex colours (RGBA) fitted to those of `result.cleaned` (the dense mesh
+    before simplification) over the whole surface, and the faces along colour boundaries split (meshfusion.mesh.colour_fit);
     unchanged when either mesh has no colours. The splits do not move the surface, so it stays
     closed, manifold and free of self-intersections. report["colours"] says what was split."""
     import trimesh
 
     from meshfusion.mesh.colour_fit import refine_colour_boundaries
 
-    src_c = _vertex_colors(source)  # [Vs, 4] uint8
+    source = result.cleaned
+    src_c = _vertex_colors(source) if source is not None else None  # [Vs, 4] uint8
     if src_c is None or _vertex_colors(result.mesh) is None:
         return result
     t0 = time.perf_counter()
