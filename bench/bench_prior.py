@@ -232,6 +232,8 @@ def main():
         **evaluator_on_ground_truth(evaluator),
         **silhouette_bias(model),
         **sds_speeds(args.weights),
+        "evaluator": {"weights": str(args.evaluator or "the shipped evaluator.safetensors"),
+                      "kind": "regions" if evaluator.uses_regions else "camera" if evaluator.uses_camera else "plain"},
         "ddim_steps": args.steps, "guidance": args.guidance, "threads": args.threads,
         "bench_seconds": round(time.time() - t0, 1),
     }

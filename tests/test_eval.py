@@ -220,6 +220,85 @@ def test_a_camera_aware_evaluator_round_trips_and_refuses_a_view_without_its_cam
         loaded(x)
 
 
+def test_region_shares_of_hand_made_masks():
+    """A 32×32 view whose left half is body and whose top-right 4×4 cell is mark: each 8×8 cell's
+    shares of background, body and mark sum to 1 and are the masks' fractions."""
+    import torch
+
+    from meshfusion.eval.evaluator import region_shares
+
+    mark, body = torch.zeros(1, 32, 32, dtype=torch.bool), torch.zeros(1, 32, 32, dtype=torch.bool)
+    body[0, :, :16] = True
+    mark[0, :4, 28:] = True
+    mark[0, 4:6, 28:] = True  # half of the cell below it
+    shares = region_shares(mark, body)  # [1, 3, 8, 8]: background, body, mark
+    assert shares.shape == (1, 3, 8, 8)
+    torch.testing.assert_close(shares.sum(1), torch.ones(1, 8, 8))
+    assert torch.all(shares[0, 1, :, :4] == 1) and torch.all(shares[0, 1, :, 4:] == 0)
+    assert shares[0, 2, 0, 7] == 1 and shares[0, 2, 1, 7] == 0.5 and shares[0, 0, 1, 7] == 0.5
+    assert shares[0, 2].sum() == 1.5 and shares[0, 0, 7, 7] == 1
+
+
+def test_a_region_evaluator_round_trips_labels_regions_and_needs_the_camera(tmp_path):
+    import torch
+
+    from meshfusion.checkpoint import save_checkpoint
+    from meshfusion.eval.evaluator import ToyEvaluator, load_evaluator
+
+    torch.manual_seed(0)
+    model = ToyEvaluator(colour_width=8, regions=True).eval()
+    save_checkpoint(tmp_path / "ev.safetensors", dict(model.state_dict()), {"kind": "meshfusion-toy-evaluator", "marked_share": 0.4})
+    loaded = load_evaluator(tmp_path / "ev.safetensors")
+    assert loaded.uses_regions and loaded.uses_camera and loaded.marked_share == 0.4
+    x, cam = torch.rand(2, 3, 32, 32), torch.randn(2, 6)
+    with torch.no_grad():
+        out = loaded(x, cam, return_regions=True)
+        assert out[3].shape == (2, 3, 8, 8)
+        for a, b in zip(model(x, cam, return_regions=True), out):
+            torch.testing.assert_close(a, b)
+        # the camera reaches the colour and mark logits (through the colour branch), not the shape's
+        other = loaded(x, torch.randn(2, 6))
+        assert torch.equal(other[0], out[0]) and not torch.allclose(other[2], out[2])
+    with pytest.raises(ValueError, match="camera"):
+        loaded(x)
+    with pytest.raises(ValueError, match="region"):
+        ToyEvaluator(colour_width=8)(x, return_regions=True)
+
+
+def test_a_region_evaluators_mark_head_reads_the_cells_labelled_mark():
+    """With a region head that labels one cell mark and the rest body, the mark head's input holds
+    that cell's features, the body-pooled ones the mean of the others, and the region shares."""
+    import torch
+    from torch import nn
+
+    from meshfusion.eval.evaluator import ToyEvaluator
+
+    torch.manual_seed(0)
+    model = ToyEvaluator(colour_width=8, regions=True).eval()
+    features = torch.randn(2, 32, 8, 8)
+    model.colour_features = nn.Module()
+    model.colour_features.forward = lambda x: features
+
+    class Regions(nn.Module):
+        def forward(self, f):
+            logits = torch.zeros(f.shape[0], 3, 8, 8)
+            logits[:, 1] = 50.0  # body everywhere ...
+            logits[:, 2, 2, 3] = 100.0  # ... but the cell (2, 3): mark
+            return logits
+
+    seen = {}
+    model.region_head = Regions()
+    model.mark_head = nn.Module()
+    model.mark_head.forward = lambda x: seen.setdefault("mark_in", x)[:, :8]
+    model(torch.rand(2, 3, 32, 32), torch.randn(2, 6))
+    x = seen["mark_in"]  # [mark-pooled 32, body-pooled 32, body share, mark share, camera 6]
+    torch.testing.assert_close(x[:, :32], features[:, :, 2, 3])
+    others = torch.ones(8, 8, dtype=torch.bool)
+    others[2, 3] = False
+    torch.testing.assert_close(x[:, 32:64], features[:, :, others].mean(-1), atol=1e-5, rtol=0)
+    torch.testing.assert_close(x[:, 64:66], torch.tensor([[63 / 64, 1 / 64]] * 2))
+
+
 def test_the_multi_view_verdict_uses_the_views_cameras_and_the_evaluators_marked_share():
     import torch
 

@@ -10,8 +10,14 @@ Two branches. The shape branch sees only the image's luminance, standardised per
 unit deviation) and with a random gamma in training, so it cannot read shape off colour: with one
 RGB network, measured on the held-out combinations (never in training), "a purple torus" was named
 a torus in 0/100 renders and "an orange cone" a cone in 26/100, because each colour had been seen
-with the other shapes only. The colour branch sees RGB and predicts body colour and mark. With ``camera=True`` it also sees the
-view's camera (docs/prior_experiments.md: a better judge of marked renders, not shipped).
+with the other shapes only. The colour branch sees RGB and predicts body colour and mark.
+
+The shipped evaluator is a region evaluator (``regions=True``, since the nineteenth session): its
+colour branch also sees the view's camera, labels each cell of its 8×8 feature map background, body
+or mark (trained on each render's true regions), and reads the body colour from the body cells and
+the mark from the mark cells. One view of a marked object shows its front where the camera puts it,
+so which colour is the mark cannot be told from the pixels alone. ``camera=True`` is the
+seventeenth session's camera-attention variant, not shipped (docs/prior_experiments.md).
 """
 
 from __future__ import annotations
@@ -58,6 +64,7 @@ with probability 0.5). One trained with another ``--marked-share`` keeps its sha
 
 
 MAP_SIZE = EVAL_RESOLUTION // 4  # the colour branch's feature map is 8×8
+REGIONS = ("background", "body", "mark")  # what a region evaluator labels each cell of that map
 
 
 class ToyEvaluator(nn.Module):
@@ -66,31 +73,59 @@ class ToyEvaluator(nn.Module):
     With ``camera``, the colour branch also sees the camera (camera_features [B, 6]) and pools its 8×8
     feature map twice more with attention maps drawn from the camera alone: one view of a marked
     object shows its front where the camera puts it, and which part is the front (the mark) and which
-    the rest (the body colour) cannot be told from the pixels alone."""
+    the rest (the body colour) cannot be told from the pixels alone.
 
-    def __init__(self, width: int = 32, colour_width: int = 16, camera: bool = False):
+    With ``regions`` (which implies the camera), the camera enters the colour branch as 6 more input
+    channels, and a region head labels each cell of its 8×8 map background, body or mark; it is
+    trained on the true regions of each render (``mark_and_body_masks``). The colour head sees the
+    features pooled over the body cells and the mark head those over the mark cells, with each
+    region's share of the cells."""
+
+    def __init__(self, width: int = 32, colour_width: int = 16, camera: bool = False, regions: bool = False):
         super().__init__()
-        self.uses_camera = camera
+        self.uses_camera = camera or regions
+        self.uses_regions = regions
         self.marked_share = MARKED_SHARE_IN_TRAINING  # of its training images; set from the checkpoint by load_evaluator
         self.shape_features = _cnn(1, width)
-        self.colour_features = _cnn(3, colour_width, pooled=not camera)
-        head_in = 4 * colour_width
-        if camera:
+        self.colour_features = _cnn(3 + (CAMERA_DIM if regions else 0), colour_width, pooled=not self.uses_camera)
+        c = 4 * colour_width
+        colour_in = mark_in = c
+        if regions:
+            self.region_head = nn.Conv2d(c, len(REGIONS), 1)
+            colour_in = 2 * c + CAMERA_DIM  # [body-pooled, mean, camera]
+            mark_in = 2 * c + 2 + CAMERA_DIM  # [mark-pooled, body-pooled, body and mark shares, camera]
+        elif camera:
             self.camera_attention = nn.Sequential(nn.Linear(CAMERA_DIM, 64), nn.SiLU(), nn.Linear(64, 2 * MAP_SIZE * MAP_SIZE))
-            head_in = 3 * 4 * colour_width + CAMERA_DIM
+            colour_in = mark_in = 3 * c + CAMERA_DIM
         self.shape_head = nn.Linear(4 * width, len(SHAPES))
-        self.colour_head = nn.Linear(head_in, len(COLOURS))
-        self.mark_head = nn.Linear(head_in, len(COLOURS) + 1)
+        self.colour_head = nn.Linear(colour_in, len(COLOURS))
+        self.mark_head = nn.Linear(mark_in, len(COLOURS) + 1)
 
-    def forward(self, images: torch.Tensor, camera: torch.Tensor | None = None, gamma: torch.Tensor | None = None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, images: torch.Tensor, camera: torch.Tensor | None = None, gamma: torch.Tensor | None = None,
+                return_regions: bool = False):
+        """→ (shape [B, 6], colour [B, 7], mark [B, 8]) logits, and with ``return_regions`` (a region
+        evaluator only) the region logits [B, 3, 8, 8] as a fourth."""
         if images.shape[-1] != EVAL_RESOLUTION:
             images = nn.functional.interpolate(images, size=(EVAL_RESOLUTION,) * 2, mode="bilinear", antialias=True, align_corners=False)
         fs = self.shape_features(standardised_luminance(images, gamma))
+        if self.uses_camera and camera is None:
+            raise ValueError("this evaluator judges a view together with its camera: pass camera_features [B, 6]")
+        if self.uses_regions:
+            b, _, h, w = images.shape
+            fc = self.colour_features(torch.cat([images * 2 - 1, camera[:, :, None, None].expand(b, CAMERA_DIM, h, w)], dim=1))
+            region_logits = self.region_head(fc)  # [B, 3, 8, 8]
+            share = region_logits.softmax(1).flatten(2)  # [B, 3, 64]
+            pooled = torch.einsum("brp,bcp->brc", share, fc.flatten(2)) / share.sum(-1, keepdim=True).clamp_min(1e-3)  # [B, 3, C]
+            body, mark = pooled[:, REGIONS.index("body")], pooled[:, REGIONS.index("mark")]
+            shares = share.mean(-1)[:, [REGIONS.index("body"), REGIONS.index("mark")]]  # [B, 2]
+            colour = self.colour_head(torch.cat([body, fc.mean(dim=(2, 3)), camera], dim=1))
+            mark_logits = self.mark_head(torch.cat([mark, body, shares, camera], dim=1))
+            out = (self.shape_head(fs), colour, mark_logits)
+            return out + (region_logits,) if return_regions else out
+        if return_regions:
+            raise ValueError("only a region evaluator (regions=True) labels regions")
         fc = self.colour_features(images * 2 - 1)  # [B, C] or, with the camera, [B, C, 8, 8]
         if self.uses_camera:
-            if camera is None:
-                raise ValueError("this evaluator judges a view together with its camera: pass camera_features [B, 6]")
             attention = self.camera_attention(camera).view(-1, 2, MAP_SIZE * MAP_SIZE).softmax(-1)  # [B, 2, 64]
             pooled = torch.einsum("bkp,bcp->bkc", attention, fc.flatten(2)).flatten(1)  # [B, 2C]
             fc = torch.cat([fc.mean(dim=(2, 3)), pooled, camera], dim=1)
@@ -166,10 +201,8 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
         raise UserError(f"the evaluator's weights are corrupt ({e})") from e
     if "colour_head.weight" not in tensors:
         raise UserError(f"{path} is not evaluator weights (no colour_head.weight)")
-    camera = "camera_attention.0.weight" in tensors
-    # the colour branch's width, from its head (whose input is [mean, two camera poolings, camera] with the camera)
-    colour_width = (tensors["colour_head.weight"].shape[1] - CAMERA_DIM) // 12 if camera else tensors["colour_head.weight"].shape[1] // 4
-    model = ToyEvaluator(colour_width=colour_width, camera=camera)
+    colour_width = tensors["colour_features.0.0.weight"].shape[0]  # the colour branch's first convolution
+    model = ToyEvaluator(colour_width=colour_width, camera="camera_attention.0.weight" in tensors, regions="region_head.weight" in tensors)
     load_state_strict(model, tensors, "evaluator")
     model.marked_share = float(meta.get("marked_share", MARKED_SHARE_IN_TRAINING))
     return model.eval().requires_grad_(False)
@@ -177,6 +210,9 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
 
 VISIBLE_PIXELS = 8
 """A marked object's body colour and mark count as visible in a view when each covers this many pixels (of 32×32)."""
+VISIBLE_PIXEL_STEPS = (8, 16, 32, 64)
+"""evaluator_accuracy also reports the views of marked objects whose mark and body each cover at least each of these
+pixel counts: at 8 a mark is often a sliver at the rim, which a 32×32 view barely shows."""
 
 
 def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, with_mark_pixels=False):
@@ -184,7 +220,7 @@ def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, w
     jitter (wider light cone and background range, slight scale changes), or, with ``jitter=False``,
     exactly as toyworld.md samples them.
 
-    With ``with_mark_pixels``, also the visible pixels of each object's mark and of its body ([B] each,
+    With ``with_mark_pixels``, also where each object's mark and its body show ([B, 32, 32] bool each,
     from a second render without the mark: the mark is where the two differ)."""
     from meshfusion.cameras import Cameras, light_directions, sample_cameras
 
@@ -204,21 +240,35 @@ def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, w
     cam = evaluator_camera(cams)
     if not with_mark_pixels:
         return x, torch.tensor(tex), cam
-    # The colour rows of imgs are the marked renders already; the textureless rows' counts are never used.
-    mark, body = mark_and_body_pixels(renderer, items, cams, lights, bgs, marked=imgs)
+    # The colour rows of imgs are the marked renders already; the textureless rows' masks are never used.
+    mark, body = mark_and_body_masks(renderer, items, cams, lights, bgs, marked=imgs)
     return x, torch.tensor(tex), cam, mark, body
 
 
-def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds, marked: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Visible pixels of each object's mark and of the rest of it, [B] each, for items = [(shape, colour, mark)]:
+def mark_and_body_masks(renderer, items, cameras, light_dirs, backgrounds, marked: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each object's mark and the rest of it show, [B, H, W] bool each, for items = [(shape, colour, mark)]:
     the mark is where the render (``marked`` [B, H, W, 4] when already made) differs from a render of
     the same object without it."""
     if marked is None:
         marked = renderer.render(items, cameras, light_dirs, backgrounds)
     plain = renderer.render([(shape, colour, None) for shape, colour, _ in items], cameras, light_dirs, backgrounds)
-    mark = (np.abs(marked[..., :3] - plain[..., :3]).max(-1) > 0.02).sum((1, 2))
-    body = (marked[..., 3] > 0.5).sum((1, 2)) - mark
+    mark = np.abs(marked[..., :3] - plain[..., :3]).max(-1) > 0.02
+    body = (marked[..., 3] > 0.5) & ~mark
     return torch.from_numpy(mark), torch.from_numpy(body)
+
+
+def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds, marked: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Visible pixels of each object's mark and of the rest of it, [B] each (mark_and_body_masks counted)."""
+    mark, body = mark_and_body_masks(renderer, items, cameras, light_dirs, backgrounds, marked)
+    return mark.sum((1, 2)), body.sum((1, 2))
+
+
+def region_shares(mark: torch.Tensor, body: torch.Tensor) -> torch.Tensor:
+    """Masks [B, 32, 32] → each cell's shares of background, body and mark [B, 3, 8, 8] (REGIONS' order):
+    what a region evaluator's region head is trained to predict."""
+    m, b = mark.float(), body.float()
+    regions = torch.stack([1 - m - b, b, m], dim=1)
+    return nn.functional.avg_pool2d(regions, EVAL_RESOLUTION // MAP_SIZE)
 
 
 def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
@@ -235,11 +285,12 @@ def _augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 
 
 def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1234, colour_width: int = 16,
-                    marked_share: float | None = None, camera: bool = False) -> dict:
+                    marked_share: float | None = None, camera: bool = False, regions: bool = False) -> dict:
     """Train the evaluator; returns its held-out accuracy (fresh renders of a seed never used in training).
 
     ``marked_share``: that share of each batch shows a marked cube or sphere (None: a cube or sphere is
-    marked with probability 0.5, so 1/6 of the objects are marked)."""
+    marked with probability 0.5, so 1/6 of the objects are marked). ``regions``: a region evaluator,
+    also trained on each colour render's true regions (soft cross-entropy per cell)."""
     from meshfusion.checkpoint import atomic_write_text, save_checkpoint
     from meshfusion.toyworld.dataset import sample_objects
     from meshfusion.toyworld.renderer import ToyRenderer
@@ -248,21 +299,28 @@ def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1
     rng = random.Random(seed)
     gen = torch.Generator().manual_seed(seed)
     renderer = ToyRenderer(size=EVAL_RESOLUTION, max_batch=batch)
-    model = ToyEvaluator(colour_width=colour_width, camera=camera)
+    model = ToyEvaluator(colour_width=colour_width, camera=camera, regions=regions)
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=2e-3, total_steps=steps, pct_start=0.1)
     ce = nn.CrossEntropyLoss(reduction="none")
     t0 = time.time()
     for step in range(steps):
         objs = sample_objects(batch, rng, mark_probability=0.5, marked_share=marked_share)
-        x, tex, cam = _jittered_batch(renderer, objs, gen, rng)
+        if regions:
+            x, tex, cam, mark_mask, body_mask = _jittered_batch(renderer, objs, gen, rng, with_mark_pixels=True)
+        else:
+            x, tex, cam = _jittered_batch(renderer, objs, gen, rng)
         x = _augment(x, gen)
         ys = torch.tensor([SHAPES.index(o.shape) for o in objs])
         yc = torch.tensor([COLOURS.index(o.colour) for o in objs])
         ym = torch.tensor([COLOURS.index(o.mark) + 1 if o.mark else 0 for o in objs])
-        ls, lc, lm = model(x, cam, gamma=torch.exp(0.5 * torch.randn(batch, generator=gen)))  # gamma ~ logN(0, 0.5)
+        logits = model(x, cam, gamma=torch.exp(0.5 * torch.randn(batch, generator=gen)), return_regions=regions)  # gamma ~ logN(0, 0.5)
+        ls, lc, lm = logits[:3]
         keep = (~tex).float()
-        loss = ce(ls, ys).mean() + (keep * (ce(lc, yc) + ce(lm, ym))).sum() / keep.sum().clamp_min(1)
+        per_image = ce(lc, yc) + ce(lm, ym)
+        if regions:  # soft cross-entropy per cell, averaged over the 8×8 cells
+            per_image = per_image - (region_shares(mark_mask, body_mask) * logits[3].log_softmax(1)).sum(1).mean((1, 2))
+        loss = ce(ls, ys).mean() + (keep * per_image).sum() / keep.sum().clamp_min(1)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -292,10 +350,12 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
     objs = [rng.choice(everything) for _ in range(n)]
     correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0, "plain": 0, "plain_colour": 0, "plain_mark": 0,
                "visible": 0, "visible_colour": 0, "visible_mark": 0}
+    by_pixels = {least: [0, 0, 0] for least in VISIBLE_PIXEL_STEPS}  # views, colour right, mark right
     with torch.no_grad():
         for i in range(0, n, 100):
             chunk = objs[i : i + 100]
-            x, tex, cam, mark_px, body_px = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_mark_pixels=True)
+            x, tex, cam, mark_mask, body_mask = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_mark_pixels=True)
+            mark_px, body_px = mark_mask.sum((1, 2)), body_mask.sum((1, 2))
             ls, lc, lm = model(x, cam if model.uses_camera else None)
             for k, o in enumerate(chunk):
                 correct["shape"] += int(ls[k].argmax()) == SHAPES.index(o.shape)
@@ -310,10 +370,17 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
                     correct["plain"] += 1
                     correct["plain_colour"] += colour_right
                     correct["plain_mark"] += mark_right
-                elif min(int(mark_px[k]), int(body_px[k])) >= VISIBLE_PIXELS:
+                    continue
+                shown = min(int(mark_px[k]), int(body_px[k]))
+                if shown >= VISIBLE_PIXELS:
                     correct["visible"] += 1
                     correct["visible_colour"] += colour_right
                     correct["visible_mark"] += mark_right
+                for least in VISIBLE_PIXEL_STEPS:
+                    if shown >= least:
+                        by_pixels[least][0] += 1
+                        by_pixels[least][1] += colour_right
+                        by_pixels[least][2] += mark_right
     nc = max(correct["coloured"], 1)
     # A marked object seen from its front shows mostly the mark, and from behind none of it: one view
     # cannot always tell its body colour or its mark. The *_visible figures keep the views that show both.
@@ -323,7 +390,10 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
             "mark_acc_single_view": correct["mark"] / nc,
             "colour_acc_marked_visible": correct["visible_colour"] / max(correct["visible"], 1),
             "mark_acc_marked_visible": correct["visible_mark"] / max(correct["visible"], 1),
-            "marked_views_visible": correct["visible"], "renders": n, "seed": seed}
+            "marked_views_visible": correct["visible"],
+            "marked_by_visible_pixels": {str(k): {"views": v, "colour_acc": c / max(v, 1), "mark_acc": m / max(v, 1)}
+                                         for k, (v, c, m) in by_pixels.items()},
+            "renders": n, "seed": seed}
 
 
 if __name__ == "__main__":
@@ -335,7 +405,8 @@ if __name__ == "__main__":
     ap.add_argument("--colour-width", type=int, default=16, help="channels of the colour branch's first block")
     ap.add_argument("--marked-share", type=float, default=None, help="share of marked objects per batch (default: 1/6)")
     ap.add_argument("--camera", action="store_true", help="the colour branch also sees the camera (camera-pooled features)")
+    ap.add_argument("--regions", action="store_true", help="the colour branch sees the camera and labels background, body and mark")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(json.dumps(train_evaluator(args.out, steps=args.steps, colour_width=args.colour_width, marked_share=args.marked_share,
-                                     camera=args.camera), indent=2))
+                                     camera=args.camera, regions=args.regions), indent=2))
