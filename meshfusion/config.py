@@ -434,6 +434,8 @@ def validate_config(cfg: RunConfig, where: str = "config") -> None:
         raise UserError(f"{where}: stage1.background_max must be in [0.25, 1], got {cfg.stage1.background_max}")
     if cfg.stage1.close_tunnels < 0:
         raise UserError(f"{where}: stage1.close_tunnels must be 0 or more, got {cfg.stage1.close_tunnels}")
+    if not 0.0 <= cfg.stage2.lr_warmup_fraction <= 1.0:
+        raise UserError(f"{where}: stage2.lr_warmup_fraction must be in [0, 1], got {cfg.stage2.lr_warmup_fraction}")
     if cfg.stage2.grad_smoothing < 0:
         raise UserError(f"{where}: stage2.grad_smoothing must be 0 or more, got {cfg.stage2.grad_smoothing}")
     if cfg.stage3.max_faces is not None and cfg.stage3.max_faces < 4:

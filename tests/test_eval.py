@@ -164,17 +164,19 @@ def test_the_evaluators_shape_branch_cannot_see_colour_or_brightness():
     assert (c1 - c2).abs().max() > 1e-3
 
 
-def test_mark_and_body_pixels_from_the_front_back_and_a_corner():
+def test_mark_and_body_masks_from_the_front_back_and_a_corner():
     """A marked cube seen straight from the front shows only its mark, from behind only its body, and
     from a front corner above both; a plain cube has no mark pixels."""
     from meshfusion.cameras import Cameras, light_directions
-    from meshfusion.eval.evaluator import mark_and_body_pixels
+    from meshfusion.eval.evaluator import mark_and_body_masks
     from meshfusion.toyworld.renderer import ToyRenderer
 
     cams = Cameras.from_lists([0, 180, 45, 45], [0, 0, 30, 30], [2.3] * 4)
     items = [("cube", "white", "red")] * 3 + [("cube", "white", None)]
-    mark, body = mark_and_body_pixels(ToyRenderer(size=32, max_batch=4), items, cams,
-                                      light_directions(cams, None, max_angle_deg=0.0).numpy(), np.full(4, 0.5))
+    mark_mask, body_mask = mark_and_body_masks(ToyRenderer(size=32, max_batch=4), items, cams,
+                                               light_directions(cams, None, max_angle_deg=0.0).numpy(), np.full(4, 0.5))
+    assert not (mark_mask & body_mask).any()
+    mark, body = mark_mask.sum((1, 2)), body_mask.sum((1, 2))
     assert mark[0] > 100 and body[0] <= 4  # the front face only (a few edge pixels at most)
     assert mark[1] == 0 and body[1] > 100
     assert 0.4 * body[2] < mark[2] < body[2]  # the front face; the side and top together show more (0.55 of it orthographically)
@@ -258,9 +260,13 @@ def test_a_region_evaluator_round_trips_labels_regions_and_needs_the_camera(tmp_
             torch.testing.assert_close(a, b)
         # the camera reaches the colour and mark logits (through the colour branch), not the shape's
         other = loaded(x, torch.randn(2, 6))
-        assert torch.equal(other[0], out[0]) and not torch.allclose(other[2], out[2])
+        assert torch.equal(other[0], out[0]) and not torch.allclose(other[1], out[1]) and not torch.allclose(other[2], out[2])
     with pytest.raises(ValueError, match="camera"):
         loaded(x)
+    with pytest.raises(ValueError, match=r"camera must be camera_features \[B, 6\]"):
+        loaded(x, torch.randn(1, 6))
+    with pytest.raises(ValueError, match="not both"):
+        ToyEvaluator(camera=True, regions=True)
     with pytest.raises(ValueError, match="region"):
         ToyEvaluator(colour_width=8)(x, return_regions=True)
 
@@ -348,3 +354,21 @@ def test_volumetric_iou_of_a_mesh_manifold3d_rejects_is_none():
     split = ground_truth_mesh(ToyPrompt("cube", "white", mark="red"))
     assert to_manifold(split.vertices, split.faces) == (None, "NotManifold")
     assert metrics.volumetric_iou(split, trimesh.creation.box((0.8, 0.8, 0.8))) is None
+
+
+def test_loading_files_that_are_not_evaluator_weights_is_a_clear_error(tmp_path):
+    import torch
+
+    from meshfusion.checkpoint import save_checkpoint
+    from meshfusion.errors import UserError
+    from meshfusion.eval.evaluator import load_evaluator
+
+    with pytest.raises(UserError, match="missing"):
+        load_evaluator(tmp_path / "none.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(UserError, match="corrupt"):
+        load_evaluator(tmp_path / "bad.safetensors")
+    # a colour head but no colour branch: named, not a KeyError
+    save_checkpoint(tmp_path / "half.safetensors", {"colour_head.weight": torch.zeros(7, 4)}, {"kind": "meshfusion-toy-evaluator"})
+    with pytest.raises(UserError, match=r"not evaluator weights \(no colour_features.0.0.weight\)"):
+        load_evaluator(tmp_path / "half.safetensors")

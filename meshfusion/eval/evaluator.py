@@ -78,11 +78,14 @@ class ToyEvaluator(nn.Module):
     With ``regions`` (which implies the camera), the camera enters the colour branch as 6 more input
     channels, and a region head labels each cell of its 8×8 map background, body or mark; it is
     trained on the true regions of each render (``mark_and_body_masks``). The colour head sees the
-    features pooled over the body cells and the mark head those over the mark cells, with each
-    region's share of the cells."""
+    features pooled over the body cells, their mean over all cells and the camera; the mark head sees
+    those pooled over the mark cells and over the body cells, the body's and the mark's shares of the
+    cells, and the camera."""
 
     def __init__(self, width: int = 32, colour_width: int = 16, camera: bool = False, regions: bool = False):
         super().__init__()
+        if camera and regions:
+            raise ValueError("an evaluator has camera attention or a region head, not both: pass camera=True or regions=True")
         self.uses_camera = camera or regions
         self.uses_regions = regions
         self.marked_share = MARKED_SHARE_IN_TRAINING  # of its training images; set from the checkpoint by load_evaluator
@@ -102,7 +105,7 @@ class ToyEvaluator(nn.Module):
         self.mark_head = nn.Linear(mark_in, len(COLOURS) + 1)
 
     def forward(self, images: torch.Tensor, camera: torch.Tensor | None = None, gamma: torch.Tensor | None = None,
-                return_regions: bool = False):
+                return_regions: bool = False) -> tuple[torch.Tensor, ...]:
         """→ (shape [B, 6], colour [B, 7], mark [B, 8]) logits, and with ``return_regions`` (a region
         evaluator only) the region logits [B, 3, 8, 8] as a fourth."""
         if images.shape[-1] != EVAL_RESOLUTION:
@@ -110,6 +113,8 @@ class ToyEvaluator(nn.Module):
         fs = self.shape_features(standardised_luminance(images, gamma))
         if self.uses_camera and camera is None:
             raise ValueError("this evaluator judges a view together with its camera: pass camera_features [B, 6]")
+        if self.uses_camera and tuple(camera.shape) != (images.shape[0], CAMERA_DIM):
+            raise ValueError(f"camera must be camera_features [B, {CAMERA_DIM}] for {images.shape[0]} images, got {tuple(camera.shape)}")
         if self.uses_regions:
             b, _, h, w = images.shape
             fc = self.colour_features(torch.cat([images * 2 - 1, camera[:, :, None, None].expand(b, CAMERA_DIM, h, w)], dim=1))
@@ -199,8 +204,9 @@ def load_evaluator(path: Path | None = None) -> ToyEvaluator:
         tensors, meta = load_checkpoint(path)
     except CheckpointError as e:
         raise UserError(f"the evaluator's weights are corrupt ({e})") from e
-    if "colour_head.weight" not in tensors:
-        raise UserError(f"{path} is not evaluator weights (no colour_head.weight)")
+    for key in ("colour_head.weight", "colour_features.0.0.weight"):
+        if key not in tensors:
+            raise UserError(f"{path} is not evaluator weights (no {key})")
     colour_width = tensors["colour_features.0.0.weight"].shape[0]  # the colour branch's first convolution
     model = ToyEvaluator(colour_width=colour_width, camera="camera_attention.0.weight" in tensors, regions="region_head.weight" in tensors)
     load_state_strict(model, tensors, "evaluator")
@@ -215,12 +221,12 @@ VISIBLE_PIXEL_STEPS = (8, 16, 32, 64)
 pixel counts: at 8 a mark is often a sliver at the rim, which a 32×32 view barely shows."""
 
 
-def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, with_mark_pixels=False):
+def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, with_masks=False):
     """Renders [B, 3, 32, 32], textureless flags [B] and their cameras' features [B, 6], with extra
     jitter (wider light cone and background range, slight scale changes), or, with ``jitter=False``,
     exactly as toyworld.md samples them.
 
-    With ``with_mark_pixels``, also where each object's mark and its body show ([B, 32, 32] bool each,
+    With ``with_masks``, also where each object's mark and its body show ([B, 32, 32] bool each,
     from a second render without the mark: the mark is where the two differ)."""
     from meshfusion.cameras import Cameras, light_directions, sample_cameras
 
@@ -238,7 +244,7 @@ def _jittered_batch(renderer, objs, gen, rng, textureless_p=0.25, jitter=True, w
             imgs[idx] = renderer.render([items[i] for i in idx], sub, lights[idx], bgs[idx], textureless=flag)
     x = torch.from_numpy(imgs[..., :3]).permute(0, 3, 1, 2).contiguous()
     cam = evaluator_camera(cams)
-    if not with_mark_pixels:
+    if not with_masks:
         return x, torch.tensor(tex), cam
     # The colour rows of imgs are the marked renders already; the textureless rows' masks are never used.
     mark, body = mark_and_body_masks(renderer, items, cams, lights, bgs, marked=imgs)
@@ -255,12 +261,6 @@ def mark_and_body_masks(renderer, items, cameras, light_dirs, backgrounds, marke
     mark = np.abs(marked[..., :3] - plain[..., :3]).max(-1) > 0.02
     body = (marked[..., 3] > 0.5) & ~mark
     return torch.from_numpy(mark), torch.from_numpy(body)
-
-
-def mark_and_body_pixels(renderer, items, cameras, light_dirs, backgrounds, marked: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Visible pixels of each object's mark and of the rest of it, [B] each (mark_and_body_masks counted)."""
-    mark, body = mark_and_body_masks(renderer, items, cameras, light_dirs, backgrounds, marked)
-    return mark.sum((1, 2)), body.sum((1, 2))
 
 
 def region_shares(mark: torch.Tensor, body: torch.Tensor) -> torch.Tensor:
@@ -307,7 +307,7 @@ def train_evaluator(out: Path, steps: int = 3000, batch: int = 96, seed: int = 1
     for step in range(steps):
         objs = sample_objects(batch, rng, mark_probability=0.5, marked_share=marked_share)
         if regions:
-            x, tex, cam, mark_mask, body_mask = _jittered_batch(renderer, objs, gen, rng, with_mark_pixels=True)
+            x, tex, cam, mark_mask, body_mask = _jittered_batch(renderer, objs, gen, rng, with_masks=True)
         else:
             x, tex, cam = _jittered_batch(renderer, objs, gen, rng)
         x = _augment(x, gen)
@@ -348,13 +348,12 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
     gen = torch.Generator().manual_seed(seed)
     everything = sorted(HELD_OUT, key=lambda p: p.caption()) if held_out_only else plain_prompts() + marked_prompts()
     objs = [rng.choice(everything) for _ in range(n)]
-    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0, "plain": 0, "plain_colour": 0, "plain_mark": 0,
-               "visible": 0, "visible_colour": 0, "visible_mark": 0}
+    correct = {"shape": 0, "colour": 0, "mark": 0, "coloured": 0, "plain": 0, "plain_colour": 0, "plain_mark": 0}
     by_pixels = {least: [0, 0, 0] for least in VISIBLE_PIXEL_STEPS}  # views, colour right, mark right
     with torch.no_grad():
         for i in range(0, n, 100):
             chunk = objs[i : i + 100]
-            x, tex, cam, mark_mask, body_mask = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_mark_pixels=True)
+            x, tex, cam, mark_mask, body_mask = _jittered_batch(renderer, chunk, gen, rng, textureless_p=0.25, jitter=jitter, with_masks=True)
             mark_px, body_px = mark_mask.sum((1, 2)), body_mask.sum((1, 2))
             ls, lc, lm = model(x, cam if model.uses_camera else None)
             for k, o in enumerate(chunk):
@@ -372,25 +371,22 @@ def evaluator_accuracy(model: ToyEvaluator, renderer, seed: int, n: int = 2000, 
                     correct["plain_mark"] += mark_right
                     continue
                 shown = min(int(mark_px[k]), int(body_px[k]))
-                if shown >= VISIBLE_PIXELS:
-                    correct["visible"] += 1
-                    correct["visible_colour"] += colour_right
-                    correct["visible_mark"] += mark_right
                 for least in VISIBLE_PIXEL_STEPS:
                     if shown >= least:
                         by_pixels[least][0] += 1
                         by_pixels[least][1] += colour_right
                         by_pixels[least][2] += mark_right
     nc = max(correct["coloured"], 1)
+    visible, visible_colour, visible_mark = by_pixels[VISIBLE_PIXELS]
     # A marked object seen from its front shows mostly the mark, and from behind none of it: one view
     # cannot always tell its body colour or its mark. The *_visible figures keep the views that show both.
     return {"shape_acc": correct["shape"] / n, "colour_acc": correct["colour"] / nc,
             "colour_acc_plain_objects": correct["plain_colour"] / max(correct["plain"], 1),
             "mark_acc_plain_objects": correct["plain_mark"] / max(correct["plain"], 1),
             "mark_acc_single_view": correct["mark"] / nc,
-            "colour_acc_marked_visible": correct["visible_colour"] / max(correct["visible"], 1),
-            "mark_acc_marked_visible": correct["visible_mark"] / max(correct["visible"], 1),
-            "marked_views_visible": correct["visible"],
+            "colour_acc_marked_visible": visible_colour / max(visible, 1),
+            "mark_acc_marked_visible": visible_mark / max(visible, 1),
+            "marked_views_visible": visible,
             "marked_by_visible_pixels": {str(k): {"views": v, "colour_acc": c / max(v, 1), "mark_acc": m / max(v, 1)}
                                          for k, (v, c, m) in by_pixels.items()},
             "renders": n, "seed": seed}
@@ -404,8 +400,9 @@ if __name__ == "__main__":
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--colour-width", type=int, default=16, help="channels of the colour branch's first block")
     ap.add_argument("--marked-share", type=float, default=None, help="share of marked objects per batch (default: 1/6)")
-    ap.add_argument("--camera", action="store_true", help="the colour branch also sees the camera (camera-pooled features)")
-    ap.add_argument("--regions", action="store_true", help="the colour branch sees the camera and labels background, body and mark")
+    kind = ap.add_mutually_exclusive_group()
+    kind.add_argument("--camera", action="store_true", help="the colour branch also sees the camera (camera-pooled features)")
+    kind.add_argument("--regions", action="store_true", help="the colour branch sees the camera and labels background, body and mark")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(json.dumps(train_evaluator(args.out, steps=args.steps, colour_width=args.colour_width, marked_share=args.marked_share,
