@@ -130,8 +130,6 @@ class Stage2Config:
     """Random cameras (renders) per SDS step."""
     lr: float = 0.08
     """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). Raised from 0.01 once the rasterizer had no seams: on the bench's 9 default fixtures (seed 0) 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.873 with 10 smoothing iterations; 0.08 with 20 gave 0.0230 / 0.893 (docs/stage2_experiments.md)."""
-    lr_warmup_fraction: float = 0.0
-    """The SDF's and offsets' learning rate ramps up linearly over this first fraction of the steps (0: none). Adam's first steps move every value by about lr, whatever its gradient's size. Off: 0.1 lowered stage 2's Chamfer-L1 on 4 of 5 default fixtures by 1–11% (the cone level), too few to keep it (docs/stage2_experiments.md)."""
     optimizer: Literal["adam", "uniform_adam"] = "adam"
     """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02
@@ -434,8 +432,6 @@ def validate_config(cfg: RunConfig, where: str = "config") -> None:
         raise UserError(f"{where}: stage1.background_max must be in [0.25, 1], got {cfg.stage1.background_max}")
     if cfg.stage1.close_tunnels < 0:
         raise UserError(f"{where}: stage1.close_tunnels must be 0 or more, got {cfg.stage1.close_tunnels}")
-    if not 0.0 <= cfg.stage2.lr_warmup_fraction <= 1.0:
-        raise UserError(f"{where}: stage2.lr_warmup_fraction must be in [0, 1], got {cfg.stage2.lr_warmup_fraction}")
     if cfg.stage2.grad_smoothing < 0:
         raise UserError(f"{where}: stage2.grad_smoothing must be 0 or more, got {cfg.stage2.grad_smoothing}")
     if cfg.stage3.max_faces is not None and cfg.stage3.max_faces < 4:

@@ -33,14 +33,10 @@ NAME = "stage2"
 INPUTS: tuple[int, ...] = (1,)
 
 
-def surface_learning_rate(step: int, total_steps: int, lr: float, warmup_fraction: float) -> float:
-    """The SDF's and offsets' learning rate at ``step``: lr decays exponentially to 0.3 · lr at the last
-    step, times a linear warm-up from 1/(warmup_fraction · total_steps) to 1 over the first
-    warmup_fraction of the steps (none when it is 0)."""
-    decay = 0.3 ** (step / max(total_steps - 1, 1))
-    if warmup_fraction <= 0:
-        return lr * decay
-    return lr * decay * min(1.0, (step + 1) / (warmup_fraction * total_steps))
+def surface_learning_rate(step: int, total_steps: int, lr: float) -> float:
+    """The SDF's and offsets' learning rate at ``step``: lr at the first step, decaying exponentially to
+    0.3 · lr at the last."""
+    return lr * 0.3 ** (step / max(total_steps - 1, 1))
 
 
 class DMTetStage:
@@ -132,7 +128,7 @@ class DMTetStage:
 
         cfg, gen = self.cfg, self.ctx.generator
         frac = step / max(self.total_steps - 1, 1)
-        self.opt.param_groups[0]["lr"] = surface_learning_rate(step, self.total_steps, cfg.lr, cfg.lr_warmup_fraction)
+        self.opt.param_groups[0]["lr"] = surface_learning_rate(step, self.total_steps, cfg.lr)
         mv, faces = self.surface()
         if faces.shape[0] == 0:
             raise RuntimeError("stage 2 lost the whole surface (the SDF has no zero crossing); try a lower lr or guidance")

@@ -94,7 +94,6 @@ def test_override_value_parsing():
     ("stage1.steps=", "must be int"),
     ("stage1.t_min=0.99", "t_min < stage1.t_max"),
     ("stage3.max_faces=2", "at least 4"),
-    ("stage2.lr_warmup_fraction=1.5", "lr_warmup_fraction must be in [0, 1]"),
     ("stage1.gird_res=3", "did you mean 'stage1.grid_res'"),
     ("stage3.max_eror=1", "did you mean 'stage3.max_error'"),
     ("sede=1", "did you mean 'seed'"),

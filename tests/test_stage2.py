@@ -84,13 +84,10 @@ def test_stage2_denoise_moves_only_the_vertices_of_the_same_surface(stage1_run, 
     assert stats["denoise_gave_up"] is False and stats["denoise_reverted_vertices"] >= 0
 
 
-def test_surface_learning_rate_warms_up_then_decays_to_three_tenths():
+def test_surface_learning_rate_decays_from_lr_to_three_tenths():
     from stages.stage2_dmtet import surface_learning_rate
 
-    # no warm-up: lr at the first step, 0.3 · lr at the last
-    assert surface_learning_rate(0, 10, 0.08, 0.0) == pytest.approx(0.08)
-    assert surface_learning_rate(9, 10, 0.08, 0.0) == pytest.approx(0.024)
-    # warm-up over 20% of 10 steps: half the rate at step 0, the full (decayed) rate from step 1 on
-    assert surface_learning_rate(0, 10, 0.08, 0.2) == pytest.approx(0.04)
-    assert surface_learning_rate(1, 10, 0.08, 0.2) == pytest.approx(0.08 * 0.3 ** (1 / 9))
-    assert surface_learning_rate(9, 10, 0.08, 0.2) == pytest.approx(0.024)
+    assert surface_learning_rate(0, 10, 0.08) == pytest.approx(0.08)
+    assert surface_learning_rate(9, 10, 0.08) == pytest.approx(0.024)
+    assert surface_learning_rate(3, 7, 0.08) == pytest.approx(0.08 * 0.3**0.5)  # halfway: the geometric mean
+    assert surface_learning_rate(0, 1, 0.08) == pytest.approx(0.08)  # a one-step run
