@@ -375,9 +375,10 @@ def flat_dict(cfg: RunConfig) -> dict[str, Any]:
     return _flatten(config_to_dict(cfg))
 
 
-RETIRED_KEYS: dict[str, Any] = {"stage2.lambda_mask": 0.0}
+RETIRED_KEYS: dict[str, Any] = {"stage2.lambda_mask": 0.0, "stage2.lr_warmup_fraction": 0.0}
 """Keys that were removed, with the value at which they did nothing: run folders written before keep
-resuming when they hold that value (stage2.lambda_mask was never read by stage 2)."""
+resuming when they hold that value (stage2.lambda_mask was never read by stage 2; a learning-rate
+warm-up, stage2.lr_warmup_fraction, was tried in the twentieth session and removed)."""
 
 
 def _apply(cfg: Any, data: dict[str, Any], where: str, prefix: str = "") -> None:
