@@ -1,8 +1,10 @@
 """Benchmark: one volume render + backward of a VoxelField (stage 1's inner step, minus the prior).
 
 Targets (issue 5, 2-core CPU): 64×64 with 64 samples per ray ≤ 60 ms, 32×32 ≤ 20 ms, peak memory ≤ 2 GB.
-Fields: the initial density blob (the slowest case: most of the cube is occupied) and a sharp sphere
-of radius 0.5 (what a converged object looks like). Cameras as toyworld.md; the backward pass
+Fields: "start", the field a default stage-1 run starts from (a light blob, density 2, radius 0.5,
+on the 17³ grid: the slowest case, every cell is occupied and no ray terminates early); "blob",
+DreamFusion's opaque blob (density 10, radius 0.6) on the 33³ grid; and "sphere", a sharp sphere of
+radius 0.5 on the 33³ grid (what a converged object looks like). Cameras as toyworld.md; the backward pass
 propagates a random image-space gradient (what SDS hands back).
 
 Columns: wall-clock median and minimum over the repeats, and the minimum process CPU time
@@ -23,11 +25,16 @@ import time
 import torch
 
 from meshfusion.cameras import light_directions, sample_cameras
+from meshfusion.config import Stage1Config
 from meshfusion.fields.voxel_field import VoxelField, VoxelFieldConfig, sphere_density
 from meshfusion.render.volume import density_tv_loss, entropy_loss, opacity_loss, orientation_loss, render
 
 
 def make_field(kind: str, resolution: int) -> VoxelField:
+    if kind == "start":
+        default = Stage1Config()
+        return VoxelField(VoxelFieldConfig(resolution=default.grid_res_start, blob_density=default.blob_density,
+                                           blob_radius=default.blob_radius))
     field = VoxelField(VoxelFieldConfig(resolution=resolution))
     if kind == "sphere":
         field.set_density_(sphere_density(0.5, sigma_max=200.0, softness=0.01))
@@ -66,10 +73,10 @@ def main() -> None:
     ap.add_argument("--naive", action="store_true", help="also time without occupancy skipping / early termination")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"threads={args.threads} grid={args.resolution}^3 torch={torch.__version__}")
+    print(f"threads={args.threads} grid={args.resolution}^3 (start: {Stage1Config().grid_res_start}^3) torch={torch.__version__}")
     print(f"{'field':7s} {'shading':10s} {'mode':5s} {'B':>2s} {'size':>4s} {'S':>3s} {'median ms':>9s} {'min ms':>7s} {'cpu ms':>7s} {'skipped':>7s} {'shaded':>7s}")
     modes = [True, False] if args.naive else [True]
-    for kind in ("blob", "sphere"):
+    for kind in ("start", "blob", "sphere"):
         field = make_field(kind, args.resolution)
         for shading in ("albedo", "lambertian"):
             for fast in modes:

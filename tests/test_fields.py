@@ -11,7 +11,14 @@ import torch
 from meshfusion.cameras import Cameras, four_views
 from meshfusion.checkpoint import load_checkpoint, load_state_strict, save_checkpoint
 from meshfusion.fields.extract import extract_mesh, extraction_level, silhouette_level
-from meshfusion.fields.voxel_field import VoxelField, VoxelFieldConfig, sphere_density, trilinear_gather
+from meshfusion.fields.voxel_field import (
+    VoxelField,
+    VoxelFieldConfig,
+    gather_corners,
+    sphere_density,
+    trilinear_corners,
+    trilinear_gather,
+)
 from meshfusion.render.volume import render
 
 torch.set_num_threads(1)
@@ -36,6 +43,26 @@ def test_vertices_hold_set_values_and_interpolation_is_trilinear_in_raw():
     # Normals of that field: −∇σ/‖∇σ‖ = −(2, −1, 0.5)/‖·‖ everywhere inside.
     n = field.normals_at(torch.zeros(1, 3))[0]
     assert torch.allclose(n, -torch.tensor([2.0, -1.0, 0.5]) / math.sqrt(5.25), atol=1e-5)
+
+
+def test_trilinear_corners_of_hand_made_points_and_their_selection():
+    # A grid of D=2, H=3, W=4 vertices; flat index x + 4·(y + 3·z).
+    ux, uy, uz = torch.tensor([0.25, 3.0, -1.0]), torch.tensor([1.5, 2.0, 0.0]), torch.tensor([0.0, 1.0, 0.5])
+    c = trilinear_corners(ux, uy, uz, (2, 3, 4))
+    assert c.index.shape == c.weight.shape == (8, 3)
+    assert torch.allclose(c.weight.sum(0), torch.ones(3))
+    # Point 0 at (0.25, 1.5, 0): the cell with low corner (0, 1, 0); corners ordered (dz, dy, dx).
+    assert c.index[:, 0].tolist() == [4, 5, 8, 9, 16, 17, 20, 21]
+    assert torch.allclose(c.weight[:, 0], torch.tensor([0.375, 0.125, 0.375, 0.125, 0, 0, 0, 0]))
+    # Point 1 on the top corner (3, 2, 1) stays in the last cell, all its weight on the last vertex (23).
+    assert c.index[7, 1].item() == 23 and c.weight[7, 1].item() == 1.0
+    # Point 2 lies outside (x = −1): clamped to the border x = 0, half way between z = 0 and z = 1.
+    assert torch.allclose(c.weight[:, 2], torch.tensor([0.5, 0, 0, 0, 0.5, 0, 0, 0]))
+    # Values: a grid holding its own flat index interpolates to x + 4·(y + 3·z).
+    grid = torch.arange(24, dtype=torch.float32).view(1, 1, 2, 3, 4)
+    assert torch.allclose(gather_corners(grid, c)[0], torch.tensor([0.25 + 6.0, 3.0 + 4 * 5.0, 0.0 + 4 * 1.5]))
+    kept = c.select(torch.tensor([2, 0]))
+    assert torch.equal(kept.index, c.index[:, [2, 0]]) and torch.equal(kept.weight, c.weight[:, [2, 0]])
 
 
 def test_trilinear_gather_is_grid_sample_with_border_padding_values_and_grid_gradient():

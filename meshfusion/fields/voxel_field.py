@@ -35,7 +35,7 @@ like the old grid; restarting them is what DVGO and Plenoxels do at each growth 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Callable, Literal, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -113,27 +113,56 @@ class _GatherCorners(torch.autograd.Function):
         return g_table, None, None
 
 
+class TrilinearCorners(NamedTuple):
+    """The 8 grid vertices around each of K points and their trilinear weights (constants)."""
+
+    index: torch.Tensor  # [8, K] int64 flat vertex index into a [D, H, W] grid ([z, y, x] storage)
+    weight: torch.Tensor  # [8, K] trilinear weights, summing to 1 over the 8
+
+    def select(self, keep: torch.Tensor) -> "TrilinearCorners":
+        """The corners of the points ``keep`` [K'] (indices into K)."""
+        return TrilinearCorners(self.index.index_select(1, keep), self.weight.index_select(1, keep))
+
+
+def trilinear_corners(ux: torch.Tensor, uy: torch.Tensor, uz: torch.Tensor, dims: tuple[int, int, int]) -> TrilinearCorners:
+    """Corners of the points (ux, uy, uz) [K] each, in vertex units (x in [0, W − 1] etc.), of a
+    grid of ``dims`` = (D, H, W) vertices. Points outside are clamped to the border (as
+    ``grid_sample``'s ``padding_mode="border"``); a point on a top face stays in the last cell.
+    Computed once per render and shared by every grid looked up at the same points."""
+    d, h, w = dims
+    with torch.no_grad():
+        frac, low = [], []
+        for u, size in ((ux, w), (uy, h), (uz, d)):
+            u = u.clamp(0.0, size - 1)
+            i0 = u.floor().clamp_(max=max(size - 2, 0))  # the cell's low corner
+            frac.append(u - i0)
+            low.append(i0)
+        base = (low[0] + w * (low[1] + h * low[2])).long()  # [K] flat index of the low corner
+        offsets = torch.tensor([dx + w * (dy + h * dz) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
+                               dtype=torch.long, device=base.device)
+        index = base[None, :] + offsets[:, None]  # [8, K]
+        fx, fy, fz = frac
+        wx, wy, wz = (torch.stack([1.0 - f, f]) for f in (fx, fy, fz))  # [2, K] each
+        weight = (wz[:, None, :] * wy[None, :, :]).view(4, 1, -1).mul(wx[None]).view(8, -1)  # [8, K], order (dz, dy, dx)
+    return TrilinearCorners(index, weight)
+
+
+def gather_corners(grid: torch.Tensor, corners: TrilinearCorners) -> torch.Tensor:
+    """Trilinear lookup of grid [1, C, D, H, W] at the points of ``corners`` -> [C, K],
+    differentiable with respect to the grid (its backward is about twice as fast as
+    ``grid_sample``'s on a CPU)."""
+    return _GatherCorners.apply(grid.reshape(grid.shape[1], -1), corners.index, corners.weight)
+
+
 def trilinear_gather(grid: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
     """grid [1, C, D, H, W] at normalised points g [K, 3] (x, y, z in [-1, 1]) -> [C, K]: the same as
     ``grid_sample(mode="bilinear", padding_mode="border", align_corners=True)``, differentiable with
     respect to the grid only (sample points are constants)."""
-    c, (d, h, w) = grid.shape[1], grid.shape[2:]
+    d, h, w = grid.shape[2:]
     with torch.no_grad():
         size = torch.tensor([w, h, d], dtype=g.dtype, device=g.device)
-        p = (g.clamp(-1, 1) + 1) * (0.5 * (size - 1))  # [K, 3] in voxel units
-        i0 = torch.minimum(p.floor(), (size - 2).clamp_min(0))  # the cell's low corner; the top face stays in the last cell
-        f = p - i0  # [K, 3] position inside the cell
-        i0 = i0.long()
-        base = i0[:, 0] + w * (i0[:, 1] + h * i0[:, 2])  # [K] flat index of the low corner ([z, y, x] storage)
-        fx, fy, fz = f.unbind(1)
-        index, weight = [], []
-        for dz, wz in ((0, 1 - fz), (1, fz)):
-            for dy, wy in ((0, 1 - fy), (1, fy)):
-                wzy = wz * wy
-                for dx, wx in ((0, 1 - fx), (1, fx)):
-                    index.append(base + (dx + w * (dy + h * dz)))
-                    weight.append(wzy * wx)
-    return _GatherCorners.apply(grid.reshape(c, -1), torch.stack(index), torch.stack(weight))
+        p = (g.clamp(-1, 1) + 1) * (0.5 * (size - 1))  # [K, 3] in vertex units
+    return gather_corners(grid, trilinear_corners(p[:, 0], p[:, 1], p[:, 2], (d, h, w)))
 
 
 def density_activation(raw: torch.Tensor, activation: DensityActivation) -> torch.Tensor:

@@ -7,9 +7,9 @@ One render:
    of width δ = (t_far − t_near) / n_samples (jitter from the passed generator, bin
    centres without one, so a render is deterministic);
 3. samples in empty occupancy cells are skipped (σ = 0, never interpolated);
-4. early ray termination: while training, a no-grad pass finds where the transmittance
-   falls below ``early_stop`` and the samples behind that point are dropped from the
-   differentiable pass (they hold at most ``early_stop`` of the pixel);
+4. early ray termination: while training, the transmittance computed without gradient
+   finds where it falls below ``early_stop``, and the samples behind that point are dropped
+   from the rest of the render (they hold at most ``early_stop`` of the pixel);
 5. weights w_i = T_i − T_{i+1}, T_i = exp(−Σ_{j<i} σ_j δ) (NeRF eq. 3, written as a
    difference of transmittances so that Σ w = 1 − T_end ≤ 1 holds in floating point);
 6. albedo and normals are interpolated only at samples with weight > ``min_weight``.
@@ -30,7 +30,7 @@ from typing import Literal, TypedDict
 import torch
 
 from meshfusion.cameras import MEAN_DISTANCE, Cameras
-from meshfusion.fields.voxel_field import VoxelField, total_variation
+from meshfusion.fields.voxel_field import VoxelField, gather_corners, total_variation, trilinear_corners
 
 Shading = Literal["albedo", "lambertian", "textureless"]
 SHADINGS: tuple[str, ...] = ("albedo", "lambertian", "textureless")
@@ -176,20 +176,21 @@ def render_rays(
         idx = field.occupied_cells_xyz(ux, uy, uz).view(-1).nonzero().squeeze(1)  # [K0] flat index into Nh·S
     else:
         idx = torch.arange(nh * s, device=device)
-    g = torch.stack([c.view(-1).index_select(0, idx) for c in (ux, uy, uz)], dim=-1)  # [K0, 3]
-    g = g.mul_(2.0 / n).sub_(1.0)  # grid_sample coordinates
+    # The 8 grid vertices around each sample and their weights, found once and shared by the
+    # density, albedo and normal lookups (u in cell units is the grid's vertex units).
+    corners = trilinear_corners(*(c.view(-1).index_select(0, idx) for c in (ux, uy, uz)), field.density.shape[2:])  # [8, K0]
     grad_on = torch.is_grad_enabled() and field.density.requires_grad
+    sigma = field.activate(gather_corners(field.density, corners)[0])  # [K0]
+    evaluated = None  # [K] the samples kept of the K0, when early termination drops some
     if early_stop > 0 and grad_on and idx.numel() > 0:
-        # No-grad pass: drop the samples behind the point where the transmittance < early_stop.
+        # Drop the samples behind the point where the transmittance < early_stop.
         with torch.no_grad():
             ray0 = torch.div(idx, s, rounding_mode="floor")
-            tau0 = field.activate(field.sample_normalized(field.density, g)[0]) * delta.index_select(0, ray0)
-            before0 = _optical_depth_before(tau0, idx, ray0, nh, s)
-            alive = (before0 < -math.log(early_stop)).nonzero().squeeze(1)
-            idx, g = idx.index_select(0, alive), g.index_select(0, alive)
+            before0 = _optical_depth_before(sigma * delta.index_select(0, ray0), idx, ray0, nh, s)
+            evaluated = (before0 < -math.log(early_stop)).nonzero().squeeze(1)
+        idx, sigma = idx.index_select(0, evaluated), sigma.index_select(0, evaluated)
 
     ray_k = torch.div(idx, s, rounding_mode="floor")  # [K] hit-ray of each sample
-    sigma = field.activate(field.sample_normalized(field.density, g)[0])  # [K]
     tau = sigma * delta.index_select(0, ray_k)  # [K] optical depth of each sample
     before = _optical_depth_before(tau, idx, ray_k, nh, s)  # [K] optical depth in front of each sample
     w_k = torch.exp(-before) - torch.exp(-(before + tau))  # [K] NeRF eq. 3 as T_i − T_{i+1}
@@ -209,7 +210,7 @@ def render_rays(
     if need_normals:
         grids.append(field.density_gradient_grid())
     grid = torch.cat(grids, dim=1) if len(grids) > 1 else grids[0]
-    feats = field.sample_normalized(grid, g.index_select(0, keep))  # [C, K2]
+    feats = gather_corners(grid, corners.select(keep if evaluated is None else evaluated.index_select(0, keep)))  # [C, K2]
     out: dict = {}
     if shading == "textureless":
         albedo = torch.ones(3, sidx.shape[0], device=device)
