@@ -150,6 +150,8 @@ class Stage2Config:
     """Soft-rasterizer blur (SoftRas sigma, NDC units squared: 3e-5 is 0.17 px at 64 px) at the start; annealed to sigma_end (coarse to fine). A wider blur shrinks every object a little (docs/stage2_experiments.md)."""
     sigma_end: float = 3e-6
     """Soft-rasterizer blur at the last step."""
+    silhouette: Literal["union", "nearest"] = "union"
+    """How the soft rasterizer makes a pixel's silhouette from the triangles' coverages: "union" (SoftRas' 1 − Π(1 − D)) or "nearest" (the largest D); see meshfusion.render.soft_rasterizer."""
     max_deformation: float = 0.5
     """Vertex offsets are bounded by this fraction of the local tet edge length (DMTet)."""
     lambda_normal: float = 0.05

@@ -140,7 +140,7 @@ class DMTetStage:
         shade = 0.35 + 0.65 * torch.einsum("vc,bc->bv", normals, lights).clamp_min(0)  # [B, M]
         colour = albedo[None] * shade[..., None]  # [B, M, 3]
         sigma = cfg.sigma_start * (cfg.sigma_end / cfg.sigma_start) ** frac
-        settings = SoftRasterSettings(image_size=cfg.resolution, sigma=sigma, gamma=1e-4, cull_backfaces=True)
+        settings = SoftRasterSettings(image_size=cfg.resolution, sigma=sigma, gamma=1e-4, cull_backfaces=True, silhouette=cfg.silhouette)
         bg = background[:, None].expand(-1, 3).to(self.device)
         out = soft_rasterize(mv, faces, colour, cams, settings, background=bg)
         images = out.image.permute(0, 3, 1, 2).clamp(0, 1)  # [B, 3, H, W]

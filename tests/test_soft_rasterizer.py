@@ -31,9 +31,11 @@ def three_triangles(dtype=torch.float64):
 @pytest.mark.parametrize("aggregation", ["alpha", "softras"])
 @pytest.mark.parametrize("cull", [False, True])
 @pytest.mark.parametrize("sigma", [1e-4, 3e-3])
-def test_binned_matches_dense_reference(aggregation, cull, sigma):
+@pytest.mark.parametrize("silhouette", ["union", "nearest"])
+def test_binned_matches_dense_reference(aggregation, cull, sigma, silhouette):
     verts, faces, colours = three_triangles()
-    s = SoftRasterSettings(image_size=16, sigma=sigma, gamma=1e-2, aggregation=aggregation, cull_backfaces=cull)
+    s = SoftRasterSettings(image_size=16, sigma=sigma, gamma=1e-2, aggregation=aggregation, cull_backfaces=cull,
+                           silhouette=silhouette)
     bg = torch.tensor([0.2, 0.3, 0.4], dtype=torch.float64)
     fast = soft_rasterize(verts, faces, colours, CAMS, s, background=bg)
     ref = soft_rasterize_reference(verts, faces, colours, CAMS, s, background=bg)
@@ -43,6 +45,18 @@ def test_binned_matches_dense_reference(aggregation, cull, sigma):
     torch.testing.assert_close(fast.image, ref.image, rtol=0, atol=1e-12)
     torch.testing.assert_close(fast.depth, ref.depth, rtol=0, atol=1e-10)
     assert torch.all((fast.mask >= 0) & (fast.mask <= 1))
+
+
+def test_nearest_silhouette_is_the_largest_single_triangle_coverage():
+    verts, faces, colours = three_triangles()
+    s = SoftRasterSettings(image_size=16, sigma=3e-3, gamma=1e-2, silhouette="nearest")
+    alone = torch.stack([soft_rasterize(verts, faces[i : i + 1], colours, CAMS, s).mask for i in range(3)])
+    both = soft_rasterize(verts, faces, colours, CAMS, s).mask
+    union = soft_rasterize(verts, faces, colours, CAMS, SoftRasterSettings(image_size=16, sigma=3e-3, gamma=1e-2)).mask
+    torch.testing.assert_close(both, alone.amax(0), rtol=0, atol=1e-12)
+    # The union 1 − Π(1 − D) covers more wherever two triangles both reach a pixel partly.
+    partly = ((alone > 0.05) & (alone < 0.95)).sum(0) >= 2
+    assert partly.any() and torch.all(union[partly] > both[partly] + 1e-3)
 
 
 def octahedron(dtype=torch.float64):
@@ -56,9 +70,11 @@ def octahedron(dtype=torch.float64):
 
 @pytest.mark.parametrize("contour_only", [True, False])
 @pytest.mark.parametrize("cull", [False, True])
-def test_closed_mesh_binned_matches_dense_reference(contour_only, cull):
+@pytest.mark.parametrize("silhouette", ["union", "nearest"])
+def test_closed_mesh_binned_matches_dense_reference(contour_only, cull, silhouette):
     verts, faces, colours = octahedron()
-    s = SoftRasterSettings(image_size=16, sigma=3e-3, gamma=1e-2, cull_backfaces=cull, contour_only=contour_only)
+    s = SoftRasterSettings(image_size=16, sigma=3e-3, gamma=1e-2, cull_backfaces=cull, contour_only=contour_only,
+                           silhouette=silhouette)
     fast = soft_rasterize(verts, faces, colours, CAMS, s, background=0.3)
     ref = soft_rasterize_reference(verts, faces, colours, CAMS, s, background=0.3)
     torch.testing.assert_close(fast.mask, ref.mask, rtol=0, atol=1e-12)

@@ -33,6 +33,12 @@ pixel of a closed mesh is then covered, and the coverage falls off only across t
 which is where SoftRas wants its gradient. Pixels outside a triangle keep the distance to the
 whole triangle.
 
+Silhouette (``SoftRasterSettings.silhouette``). ``"union"`` (default) is eq. 4. It adds up the outer
+tails of every triangle near a pixel, so a finely tessellated round object renders a little larger
+than it is (a 5k-face sphere 2% in area at σ = 3e-5, 0.5% at 3e-6). ``"nearest"`` takes the largest
+single coverage ``max_j D_j``, which removes most of that; measured through stage 2 in
+docs/stage2_experiments.md.
+
 Two aggregations (``SoftRasterSettings.aggregation``):
 
 * ``"alpha"`` (default): ``I = A · fg + (1 - A) · background`` with ``fg`` the depth softmax over
@@ -88,6 +94,9 @@ class SoftRasterSettings:
     contour_only: bool = True
     """Inside a triangle, measure the distance to its contour edges only (no seams along edges
     shared by two faces that face the same way; see the module doc). False: SoftRas literally."""
+    silhouette: Literal["union", "nearest"] = "union"
+    """How the triangles' coverages make a pixel's silhouette A: ``union``, SoftRas' eq. 4,
+    1 − Π(1 − D_j); ``nearest``, the largest D_j (the triangle nearest the pixel, see the module doc)."""
 
 
 @dataclass
@@ -355,7 +364,12 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
     per_pair = torch.cat([u[:, None] * value, (u * depth)[:, None], u[:, None], log_uncovered[:, None]], 1)
     sums = torch.zeros(n_pixels, n_chan + 3, dtype=dtype, device=device).index_add(0, pixel, per_pair)
     num, dnum, den, log_unc = sums[:, :n_chan], sums[:, n_chan], sums[:, n_chan + 1], sums[:, n_chan + 2]
-    mask = 1.0 - torch.exp(log_unc)  # [B*H*W]  SoftRas eq. 4 as a sum of logs
+    if s.silhouette == "union":
+        mask = 1.0 - torch.exp(log_unc)  # [B*H*W]  SoftRas eq. 4 as a sum of logs
+    elif s.silhouette == "nearest":
+        mask = coverage.new_zeros(n_pixels).scatter_reduce(0, pixel, coverage, reduce="amax", include_self=True)
+    else:
+        raise ValueError(f"unknown silhouette {s.silhouette!r}; use 'union' or 'nearest'")
 
     bg = torch.as_tensor(background, dtype=dtype, device=device)
     bg = bg.reshape(-1, 1, n_chan if bg.numel() > 1 else 1).expand(batch, size * size, n_chan).reshape(n_pixels, n_chan)
@@ -442,7 +456,10 @@ def soft_rasterize_reference(
     reached = (inside | (dist2 < cut2)) & face_ok[..., None, None]
     sign = inside.to(dtype) * 2 - 1
     D = torch.sigmoid(sign * dist2 / sigma_px) * reached  # [B, F, H, W]
-    mask = 1 - torch.prod(1 - D, dim=1)  # [B, H, W]  (SoftRas eq. 4, literally)
+    if s.silhouette == "nearest":
+        mask = D.amax(dim=1)  # [B, H, W]
+    else:
+        mask = 1 - torch.prod(1 - D, dim=1)  # [B, H, W]  (SoftRas eq. 4, literally)
 
     bc = bary.clamp(0, 1)
     bc = bc / bc.sum(-1, keepdim=True)
