@@ -1,0 +1,202 @@
+"""Regular against adaptive tet grids through stage 2: final accuracy against tet count and stage-2 time.
+
+    python bench/bench_tetgrid_stage2.py [--out bench_out/tetgrid_stage2] [--fixtures DIR] [--seeds 0 1 2]
+                                         [--grids regular:16 regular:24 adaptive:0.08] [--workers 2] [--report-only]
+
+`bench/bench_tetgrid.py` measures what a grid can represent (the exact SDF on its vertices). This
+bench measures what stage 2 makes with it under SDS. Each stage-1 fixture (a default-preset stage-1
+run folder) is copied once per grid and seed, and stages 2 and 3 of the default preset run on the
+copy with only the grid changed. `--seeds` sets the seed of stages 2 and 3; stage 1 keeps its own.
+Without `--fixtures` the fixtures are made first, with `meshfusion run PROMPT --stages 1` (default
+preset, seed 0) for the 8 plain core prompts into OUT/stage1.
+
+Scored per run with `meshfusion.eval.metrics.evaluate_toy_mesh`: the Chamfer-L1 of the stage-2 and
+final meshes, normal consistency, genus and faces. The tet count comes from `stage2/stats.json`
+and the stage-2 wall time from `run.json`. Writes OUT/rows.jsonl, OUT/bench.md (the means per grid
+with the spread of the per-seed means, and a table per prompt) and OUT/bench.png. Wall times
+compare only within one bench, since the workers share the machine's cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from meshfusion.eval.bench import CORE_PROMPTS, _child_env, mean_of
+from meshfusion.run_folder import slugify
+
+PLAIN_CORE = [p for p in CORE_PROMPTS if " with " not in p]
+DEFAULT_GRIDS = ["regular:16", "regular:24", "adaptive:0.08"]
+
+
+def grid_settings(grid: str) -> list[str]:
+    """'regular:RES' or 'adaptive:FINE_EDGE' -> the --set arguments of that grid."""
+    kind, _, value = grid.partition(":")
+    if kind == "regular" and value.isdigit():
+        return ["--set", "stage2.tet_grid=regular", "--set", f"stage2.tet_res={int(value)}"]
+    if kind == "adaptive" and value:
+        return ["--set", "stage2.tet_grid=adaptive", "--set", f"stage2.fine_edge={float(value)}"]
+    raise SystemExit(f"error: grid {grid!r} is not 'regular:RES' or 'adaptive:FINE_EDGE'")
+
+
+def make_fixture(prompt: str, folder: Path) -> Path:
+    """A default stage-1 run of `prompt` (seed 0) in `folder`, unless one is there already."""
+    if (folder / "stage1" / "mesh.ply").exists():
+        return folder
+    cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--stages", "1", "--preset", "default", "--out", str(folder),
+           "--seed", "0", "--set", "report=false", "--force"]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
+    if r.returncode != 0:
+        raise RuntimeError(f"stage 1 of {prompt!r} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+    return folder
+
+
+def copy_fixture(fixture: Path, dest: Path, seed: int) -> str:
+    """Copy a stage-1 run folder's run.json and stage1/ to `dest`, with the run's seed set to `seed`; returns the prompt."""
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
+    shutil.copytree(fixture / "stage1", dest / "stage1")
+    run = json.loads((fixture / "run.json").read_text())
+    run["seed"] = seed
+    run["config"]["seed"] = seed
+    run["config"]["threads"] = 1
+    (dest / "run.json").write_text(json.dumps(run, indent=2))
+    return run["prompt"]
+
+
+def score(run_dir: Path, prompt: str) -> dict:
+    import trimesh
+
+    from meshfusion.eval.metrics import evaluate_toy_mesh
+    from meshfusion.prompt import parse_toy_prompt
+
+    out: dict = {}
+    for stage in ("stage1", "stage2", "stage3"):
+        r = evaluate_toy_mesh(trimesh.load(run_dir / stage / "mesh.ply", process=False), parse_toy_prompt(prompt), n=60_000)
+        out[stage] = {k: r[k] for k in ("chamfer_l1", "normal_consistency", "genus", "faces")}
+    out["tets"] = json.loads((run_dir / "stage2" / "stats.json").read_text())["tets"]
+    out["stage2_wall_s"] = json.loads((run_dir / "run.json").read_text())["stages"]["stage2"]["wall_time_s"]
+    return out
+
+
+def run_one(fixture: Path, grid: str, seed: int, out: Path) -> dict:
+    run_dir = out / "runs" / f"{grid.replace(':', '-')}-s{seed}" / fixture.name
+    prompt = copy_fixture(fixture, run_dir, seed)
+    cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--stages", "2,3", "--preset", "default", "--out", str(run_dir),
+           "--seed", str(seed), "--set", "threads=1", "--set", "report=false", *grid_settings(grid)]
+    row = {"grid": grid, "seed": seed, "prompt": prompt}
+    r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
+    if r.returncode != 0:
+        return row | {"error": (r.stderr.strip().splitlines() or ["?"])[-1]}
+    return row | score(run_dir, prompt)
+
+
+def summary(rows: list[dict]) -> list[dict]:
+    """One line per grid: means over its runs, and the lowest and highest of its per-seed means."""
+    out = []
+    for grid in dict.fromkeys(r["grid"] for r in rows):
+        ok = [r for r in rows if r["grid"] == grid and "error" not in r]
+        per_seed = [mean_of(r["stage3"]["chamfer_l1"] for r in ok if r["seed"] == s) for s in sorted({r["seed"] for r in ok})]
+        out.append({
+            "grid": grid, "runs": len(ok), "failed": sum(1 for r in rows if r["grid"] == grid) - len(ok),
+            "tets": mean_of(r["tets"] for r in ok), "stage2_wall_s": mean_of(r["stage2_wall_s"] for r in ok),
+            "stage2_chamfer": mean_of(r["stage2"]["chamfer_l1"] for r in ok),
+            "final_chamfer": mean_of(r["stage3"]["chamfer_l1"] for r in ok),
+            "seed_min": min(per_seed, default=float("nan")), "seed_max": max(per_seed, default=float("nan")),
+            "normal_consistency": mean_of(r["stage3"]["normal_consistency"] for r in ok),
+            "faces": mean_of(r["stage3"]["faces"] for r in ok),
+            "torus_genus_kept": sum(1 for r in ok if "torus" in r["prompt"] and r["stage3"]["genus"] == 1),
+            "tori": sum(1 for r in ok if "torus" in r["prompt"]),
+        })
+    return out
+
+
+def markdown(rows: list[dict], machine: str) -> str:
+    md = [machine, "", "| grid | runs | failed | tets | stage-2 s | stage-2 Chamfer-L1 | final Chamfer-L1 | per-seed means | normal consistency | final faces | torus genus 1 |",
+          "|" + "---|" * 11]
+    for s in summary(rows):
+        md.append(f"| {s['grid']} | {s['runs']} | {s['failed']} | {s['tets']:,.0f} | {s['stage2_wall_s']:.1f} | {s['stage2_chamfer']:.4f} | "
+                  f"{s['final_chamfer']:.4f} | {s['seed_min']:.4f}–{s['seed_max']:.4f} | {s['normal_consistency']:.3f} | {s['faces']:.0f} | "
+                  f"{s['torus_genus_kept']}/{s['tori']} |")
+    grids = list(dict.fromkeys(r["grid"] for r in rows))
+    md += ["", "Final Chamfer-L1 per prompt, mean over the seeds:", "", "| prompt | stage 1 | " + " | ".join(grids) + " |", "|" + "---|" * (len(grids) + 2)]
+    for prompt in dict.fromkeys(r["prompt"] for r in rows):
+        ok = [r for r in rows if r["prompt"] == prompt and "error" not in r]
+        cells = [f"{mean_of(r['stage3']['chamfer_l1'] for r in ok if r['grid'] == g):.4f}" for g in grids]
+        md.append(f"| {prompt} | {mean_of(r['stage1']['chamfer_l1'] for r in ok):.4f} | " + " | ".join(cells) + " |")
+    return "\n".join(md) + "\n"
+
+
+def chart(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for s in summary(rows):
+        colour = "tab:blue" if s["grid"].startswith("regular") else "tab:orange"
+        err = [[s["final_chamfer"] - s["seed_min"]], [s["seed_max"] - s["final_chamfer"]]]
+        for ax, x in zip(axes, (s["tets"], s["stage2_wall_s"])):
+            ax.errorbar([x], [s["final_chamfer"]], yerr=err, fmt="o", color=colour, capsize=3)
+            ax.annotate(s["grid"], (x, s["final_chamfer"]), textcoords="offset points", xytext=(5, 5), fontsize=8)
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("tets")
+    axes[1].set_xlabel("stage-2 wall time, s")
+    for ax in axes:
+        ax.set_ylabel("final Chamfer-L1 (mean; bars: per-seed means)")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Stage 2 on regular (blue) and adaptive (orange) tet grids, default preset")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("bench_out/tetgrid_stage2"))
+    ap.add_argument("--fixtures", type=Path, help="a folder of default stage-1 run folders (default: make them in OUT/stage1)")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--grids", nargs="+", default=DEFAULT_GRIDS, help="regular:RES or adaptive:FINE_EDGE (default: %(default)s)")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--report-only", action="store_true", help="write bench.md and bench.png from OUT/rows.jsonl without running")
+    args = ap.parse_args(argv)
+    for g in args.grids:
+        grid_settings(g)  # a bad grid is refused before anything runs
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.report_only:
+        rows = [json.loads(line) for line in (args.out / "rows.jsonl").read_text().splitlines() if line.strip()]
+        machine = "(from rows.jsonl)"
+    else:
+        t0 = time.time()
+        with ThreadPoolExecutor(args.workers) as pool:
+            if args.fixtures:
+                fixtures = sorted(p for p in args.fixtures.iterdir() if (p / "stage1" / "mesh.ply").exists())
+                if not fixtures:
+                    raise SystemExit(f"error: no stage-1 run folders (with stage1/mesh.ply) in {args.fixtures}")
+            else:
+                fixtures = list(pool.map(lambda p: make_fixture(p, args.out / "stage1" / slugify(p)), PLAIN_CORE))
+            jobs = [(f, g, s) for s in args.seeds for g in args.grids for f in fixtures]
+            rows = []
+            with open(args.out / "rows.jsonl", "w") as log:
+                for row in pool.map(lambda j: run_one(*j, args.out), jobs):
+                    rows.append(row)
+                    log.write(json.dumps(row) + "\n")
+                    log.flush()
+                    print(row["grid"], row["seed"], row["prompt"], row.get("stage3", {}).get("chamfer_l1"), row.get("error", ""), flush=True)
+        machine = (f"{len(rows)} runs in {(time.time() - t0) / 60:.1f} min, {args.workers} workers with one torch thread each, "
+                   f"on {os.cpu_count()} CPU cores")
+    (args.out / "bench.md").write_text(markdown(rows, machine))
+    chart(rows, args.out / "bench.png")
+    print(f"wrote {args.out / 'bench.md'} and {args.out / 'bench.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
