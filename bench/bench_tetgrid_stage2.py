@@ -1,20 +1,23 @@
 """Regular against adaptive tet grids through stage 2: final accuracy against tet count and stage-2 time.
 
-    python bench/bench_tetgrid_stage2.py [--out bench_out/tetgrid_stage2] [--fixtures DIR] [--seeds 0 1 2]
-                                         [--grids regular:16 regular:24 adaptive:0.08] [--workers 2] [--report-only]
+    python bench/bench_tetgrid_stage2.py [--full] [--fixtures DIR] [--seeds S ...] [--grids G ...]
+                                         [--workers N] [--out bench_out/tetgrid_stage2] [--report-only]
 
 `bench/bench_tetgrid.py` measures what a grid can represent (the exact SDF on its vertices). This
 bench measures what stage 2 makes with it under SDS. Each stage-1 fixture (a default-preset stage-1
 run folder) is copied once per grid and seed, and stages 2 and 3 of the default preset run on the
 copy with only the grid changed. `--seeds` sets the seed of stages 2 and 3; stage 1 keeps its own.
 Without `--fixtures` the fixtures are made first, with `meshfusion run PROMPT --stages 1` (default
-preset, seed 0) for the 8 plain core prompts into OUT/stage1.
+preset, seed 0) into OUT/stage1: for 3 plain core prompts by default (what `make bench` runs, about
+10 minutes on 2 cores), for all 8 with `--full`. The twenty-first session's measurement was
+`--fixtures DIR --grids regular:16 regular:20 regular:24 adaptive:0.08 --seeds 0 1 2 --workers 2`.
 
 Scored per run with `meshfusion.eval.metrics.evaluate_toy_mesh`: the Chamfer-L1 of the stage-2 and
 final meshes, normal consistency, genus and faces. The tet count comes from `stage2/stats.json`
-and the stage-2 wall time from `run.json`. Writes OUT/rows.jsonl, OUT/bench.md (the means per grid
-with the spread of the per-seed means, and a table per prompt) and OUT/bench.png. Wall times
-compare only within one bench, since the workers share the machine's cores.
+and the stage-2 wall time from `run.json`. A run that fails is a row with its error, not a lost
+bench. Writes OUT/rows.jsonl, OUT/bench.md (the means per grid with the spread of the per-seed
+means, and a table per prompt) and OUT/bench.png. Wall times compare only within one bench, since
+the workers share the machine's cores.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from meshfusion.eval.bench import CORE_PROMPTS, _child_env, mean_of
 from meshfusion.run_folder import slugify
 
 PLAIN_CORE = [p for p in CORE_PROMPTS if " with " not in p]
+QUICK = ["a red cube", "a green torus", "a blue sphere"]
 DEFAULT_GRIDS = ["regular:16", "regular:24", "adaptive:0.08"]
 
 
@@ -41,20 +45,23 @@ def grid_settings(grid: str) -> list[str]:
     kind, _, value = grid.partition(":")
     if kind == "regular" and value.isdigit():
         return ["--set", "stage2.tet_grid=regular", "--set", f"stage2.tet_res={int(value)}"]
-    if kind == "adaptive" and value:
-        return ["--set", "stage2.tet_grid=adaptive", "--set", f"stage2.fine_edge={float(value)}"]
+    if kind == "adaptive":
+        try:
+            return ["--set", "stage2.tet_grid=adaptive", "--set", f"stage2.fine_edge={float(value)}"]
+        except ValueError:
+            pass
     raise SystemExit(f"error: grid {grid!r} is not 'regular:RES' or 'adaptive:FINE_EDGE'")
 
 
-def make_fixture(prompt: str, folder: Path) -> Path:
-    """A default stage-1 run of `prompt` (seed 0) in `folder`, unless one is there already."""
+def make_fixture(prompt: str, folder: Path) -> Path | str:
+    """A default stage-1 run of `prompt` (seed 0) in `folder`, unless one is there already; the error as a string when it fails."""
     if (folder / "stage1" / "mesh.ply").exists():
         return folder
     cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--stages", "1", "--preset", "default", "--out", str(folder),
            "--seed", "0", "--set", "report=false", "--force"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
-        raise RuntimeError(f"stage 1 of {prompt!r} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+        return f"stage 1 of {prompt!r} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}"
     return folder
 
 
@@ -88,14 +95,20 @@ def score(run_dir: Path, prompt: str) -> dict:
 
 def run_one(fixture: Path, grid: str, seed: int, out: Path) -> dict:
     run_dir = out / "runs" / f"{grid.replace(':', '-')}-s{seed}" / fixture.name
-    prompt = copy_fixture(fixture, run_dir, seed)
+    try:
+        prompt = copy_fixture(fixture, run_dir, seed)
+    except (OSError, KeyError, ValueError) as e:  # an incomplete fixture folder: a failed row
+        return {"grid": grid, "seed": seed, "prompt": fixture.name, "error": f"bad fixture: {e}"}
     cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--stages", "2,3", "--preset", "default", "--out", str(run_dir),
            "--seed", str(seed), "--set", "threads=1", "--set", "report=false", *grid_settings(grid)]
     row = {"grid": grid, "seed": seed, "prompt": prompt}
     r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
         return row | {"error": (r.stderr.strip().splitlines() or ["?"])[-1]}
-    return row | score(run_dir, prompt)
+    try:
+        return row | score(run_dir, prompt)
+    except Exception as e:  # an unreadable mesh or stats file: a failed row
+        return row | {"error": f"scoring failed: {e}"}
 
 
 def summary(rows: list[dict]) -> list[dict]:
@@ -162,6 +175,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench_out/tetgrid_stage2"))
     ap.add_argument("--fixtures", type=Path, help="a folder of default stage-1 run folders (default: make them in OUT/stage1)")
+    ap.add_argument("--full", action="store_true", help="make fixtures for all 8 plain core prompts (default: 3)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--grids", nargs="+", default=DEFAULT_GRIDS, help="regular:RES or adaptive:FINE_EDGE (default: %(default)s)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
@@ -171,6 +185,8 @@ def main(argv=None) -> int:
         grid_settings(g)  # a bad grid is refused before anything runs
     args.out.mkdir(parents=True, exist_ok=True)
     if args.report_only:
+        if not (args.out / "rows.jsonl").exists():
+            raise SystemExit(f"error: --report-only needs {args.out / 'rows.jsonl'} from an earlier run")
         rows = [json.loads(line) for line in (args.out / "rows.jsonl").read_text().splitlines() if line.strip()]
         machine = "(from rows.jsonl)"
     else:
@@ -181,8 +197,15 @@ def main(argv=None) -> int:
                 if not fixtures:
                     raise SystemExit(f"error: no stage-1 run folders (with stage1/mesh.ply) in {args.fixtures}")
             else:
-                fixtures = list(pool.map(lambda p: make_fixture(p, args.out / "stage1" / slugify(p)), PLAIN_CORE))
-            jobs = [(f, g, s) for s in args.seeds for g in args.grids for f in fixtures]
+                made = list(pool.map(lambda p: make_fixture(p, args.out / "stage1" / slugify(p)), PLAIN_CORE if args.full else QUICK))
+                for m in made:
+                    if isinstance(m, str):
+                        print(f"skipped: {m}", flush=True)
+                fixtures = [m for m in made if isinstance(m, Path)]
+                if not fixtures:
+                    raise SystemExit("error: no stage-1 fixture could be made (see the lines above)")
+            seeds, grids = list(dict.fromkeys(args.seeds)), list(dict.fromkeys(args.grids))
+            jobs = [(f, g, s) for s in seeds for g in grids for f in fixtures]
             rows = []
             with open(args.out / "rows.jsonl", "w") as log:
                 for row in pool.map(lambda j: run_one(*j, args.out), jobs):

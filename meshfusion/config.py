@@ -121,7 +121,7 @@ class Stage2Config:
     tet_res: int = 24
     """Regular grid: cubes per axis over stage 1's occupied box (6 tets each). 24 (83k tets) since the fourteenth session: on the bench's 9 default fixtures (seed 0) 16 / 20 / 24 / 32 gave a mean Chamfer-L1 of 0.0237 / 0.0221 / 0.0215 / 0.0226 after stage 3, with stage 2 taking 12 / 14 / 17 / 28 s (docs/bench_tetgrid.md)."""
     fine_edge: float = 0.08
-    """Adaptive grid: target tet edge length near the stage-1 surface, world units. 0.08 (26k tets) since the twenty-first session: through stages 2 and 3 on 8 default fixtures × 3 seeds it gave a final Chamfer-L1 of 0.0195, against 0.0191 for the regular 24³ grid (83k tets) and 0.0203 for the regular 16³ (25k); 0.035 (107k tets) had given 0.0231 in the fourteenth session (docs/bench_tetgrid.md)."""
+    """Adaptive grid: target tet edge length near the stage-1 surface, world units. 0.08 (26k tets) since the twenty-first session: through stages 2 and 3 on 8 default fixtures × 3 seeds it gave a final Chamfer-L1 of 0.0195, against 0.0191 for the regular 24³ grid (83k tets) and 0.0203 for the regular 16³ (25k); the old 0.035 (107k tets) was no better than the regular 24³ grid in the fourteenth session's single-seed run (docs/bench_tetgrid.md)."""
     coarse_edge: float = 0.2
     """Adaptive grid: target tet edge length far from the surface, world units."""
     sdf_init: Literal["mesh", "density"] = "mesh"

@@ -374,3 +374,11 @@ def test_automatic_level_reproduces_the_rendered_silhouette(sigma_max, softness)
         assert abs(r_step - r_silhouette) < field.voxel_size
     else:
         assert abs(r_step - r_silhouette) > 2 * field.voxel_size  # why the silhouette rule is the default
+
+
+def test_trilinear_corners_index_exactly_on_grids_beyond_float32_integers():
+    # 2^24 + 1 is the first integer float32 cannot hold; on a 300³ grid the vertex (1, 0, 298)
+    # has flat index 1 + 300·300·298 = 26,820,001.
+    c = trilinear_corners(torch.tensor([1.0]), torch.tensor([0.0]), torch.tensor([298.0]), (300, 300, 300))
+    assert c.index[0, 0].item() == 26_820_001
+    assert c.weight[0, 0].item() == 1.0

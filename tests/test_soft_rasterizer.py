@@ -59,6 +59,14 @@ def test_nearest_silhouette_is_the_largest_single_triangle_coverage():
     assert partly.any() and torch.all(union[partly] > both[partly] + 1e-3)
 
 
+@pytest.mark.parametrize("render", [soft_rasterize, soft_rasterize_reference])
+@pytest.mark.parametrize("bad", [{"silhouette": "widest"}, {"aggregation": "sum"}])
+def test_unknown_silhouette_or_aggregation_is_refused_by_both_renderers(render, bad):
+    verts, faces, colours = three_triangles()
+    with pytest.raises(ValueError, match="unknown"):
+        render(verts, faces, colours, CAMS, SoftRasterSettings(image_size=8, **bad))
+
+
 def octahedron(dtype=torch.float64):
     """A closed octahedron (6 vertices, 8 counter-clockwise faces), slightly irregular so that no
     edge projects onto a pixel centre by accident, with random per-vertex colours."""

@@ -137,7 +137,8 @@ def trilinear_corners(ux: torch.Tensor, uy: torch.Tensor, uz: torch.Tensor, dims
             i0 = u.floor().clamp_(max=max(size - 2, 0))  # the cell's low corner
             frac.append(u - i0)
             low.append(i0)
-        base = (low[0] + w * (low[1] + h * low[2])).long()  # [K] flat index of the low corner
+        lx, ly, lz = (i.long() for i in low)  # integer arithmetic: float32 is exact only up to 2^24
+        base = lx + w * (ly + h * lz)  # [K] flat index of the low corner
         offsets = torch.tensor([dx + w * (dy + h * dz) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
                                dtype=torch.long, device=base.device)
         index = base[None, :] + offsets[:, None]  # [8, K]

@@ -106,6 +106,14 @@ class SoftRasterOutput:
     depth: torch.Tensor  # [B, H, W] foreground view depth (0 where nothing reaches)
 
 
+def _check_settings(s: SoftRasterSettings) -> None:
+    """Refuse unknown choices before any work (one clear error, the same in both renderers)."""
+    if s.silhouette not in ("union", "nearest"):
+        raise ValueError(f"unknown silhouette {s.silhouette!r}; use 'union' or 'nearest'")
+    if s.aggregation not in ("alpha", "softras"):
+        raise ValueError(f"unknown aggregation {s.aggregation!r}; use 'alpha' or 'softras'")
+
+
 def _mvp(cameras, dtype: torch.dtype, device: torch.device) -> torch.Tensor:  # [B, 4, 4]
     mvp = cameras if isinstance(cameras, torch.Tensor) else cameras.full_projection()
     if mvp.ndim == 2:
@@ -261,6 +269,7 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
 ) -> SoftRasterOutput:
     """Render soft attribute, mask and depth images; cost ∝ covered pixels (see module doc)."""
     s = settings or SoftRasterSettings()
+    _check_settings(s)
     size = s.image_size
     dtype, device = vertices.dtype, vertices.device
     mvp = _mvp(cameras, dtype, device)
@@ -364,12 +373,10 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
     per_pair = torch.cat([u[:, None] * value, (u * depth)[:, None], u[:, None], log_uncovered[:, None]], 1)
     sums = torch.zeros(n_pixels, n_chan + 3, dtype=dtype, device=device).index_add(0, pixel, per_pair)
     num, dnum, den, log_unc = sums[:, :n_chan], sums[:, n_chan], sums[:, n_chan + 1], sums[:, n_chan + 2]
-    if s.silhouette == "union":
-        mask = 1.0 - torch.exp(log_unc)  # [B*H*W]  SoftRas eq. 4 as a sum of logs
-    elif s.silhouette == "nearest":
+    if s.silhouette == "nearest":
         mask = coverage.new_zeros(n_pixels).scatter_reduce(0, pixel, coverage, reduce="amax", include_self=True)
     else:
-        raise ValueError(f"unknown silhouette {s.silhouette!r}; use 'union' or 'nearest'")
+        mask = 1.0 - torch.exp(log_unc)  # [B*H*W]  SoftRas eq. 4 as a sum of logs
 
     bg = torch.as_tensor(background, dtype=dtype, device=device)
     bg = bg.reshape(-1, 1, n_chan if bg.numel() > 1 else 1).expand(batch, size * size, n_chan).reshape(n_pixels, n_chan)
@@ -377,11 +384,9 @@ def soft_rasterize(    vertices: torch.Tensor,  # [V, 3] world space
     depth_img = dnum / safe_den
     if s.aggregation == "alpha":
         image = mask[:, None] * (num / safe_den[:, None]) + (1.0 - mask[:, None]) * bg
-    elif s.aggregation == "softras":
+    else:  # "softras"
         w_bg = torch.exp((s.background_eps - z_max) / s.gamma)  # [B*H*W]
         image = (num + w_bg[:, None] * bg) / (den + w_bg)[:, None]
-    else:
-        raise ValueError(f"unknown aggregation {s.aggregation!r}; use 'alpha' or 'softras'")
     return SoftRasterOutput(
         image=image.reshape(batch, size, size, n_chan),
         mask=mask.reshape(batch, size, size),
@@ -403,6 +408,7 @@ def soft_rasterize_reference(
     compare two implementations of the same definition. Memory ∝ B·F·H·W: tiny inputs only.
     """
     s = settings or SoftRasterSettings()
+    _check_settings(s)
     size = s.image_size
     dtype, device = vertices.dtype, vertices.device
     mvp = _mvp(cameras, dtype, device)

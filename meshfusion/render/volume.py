@@ -52,7 +52,7 @@ class RenderOutput(TypedDict, total=False):
     n_pixels: int
     samples_total: int  # pixels × n_samples
     samples_in_box: int  # samples inside the field's cube
-    samples_evaluated: int  # density interpolations in the differentiable pass
+    samples_evaluated: int  # samples kept after empty-space skipping and early termination
     samples_shaded: int  # albedo / normal interpolations
     skipped_fraction: float  # 1 − samples_evaluated / samples_total
 
@@ -147,7 +147,7 @@ def render_rays(
     light (lambertian / textureless; default: towards the ray origin). with_normals: also
     interpolate normals in "albedo" mode (the orientation loss needs them; default: only
     when the shading does). early_stop: transmittance below which the remaining samples are
-    dropped from the differentiable pass (0 disables; only used when gradients are on).
+    dropped from the rest of the render (0 disables; only used when gradients are on).
     min_weight: samples with a smaller weight are not shaded.
     """
     if shading not in SHADINGS:
@@ -163,7 +163,7 @@ def render_rays(
     nh = ray_idx.shape[0]
     t, delta = stratified_samples(t_near[ray_idx], t_far[ray_idx], s, generator)  # [Nh, S], [Nh]
     # Sample positions in cell units u ∈ [0, n]^3 (n = R − 1 cells per axis): the occupancy
-    # lookup is a floor, and grid_sample's coordinate is 2u/n − 1.
+    # lookup is a floor, and u is also the grid's vertex unit of the trilinear corners.
     n = field.resolution - 1
     to_cell = 0.5 * n / bound
     o_c = (origins.index_select(0, ray_idx) + bound) * to_cell  # [Nh, 3]
@@ -177,7 +177,7 @@ def render_rays(
     else:
         idx = torch.arange(nh * s, device=device)
     # The 8 grid vertices around each sample and their weights, found once and shared by the
-    # density, albedo and normal lookups (u in cell units is the grid's vertex units).
+    # density, albedo and normal lookups.
     corners = trilinear_corners(*(c.view(-1).index_select(0, idx) for c in (ux, uy, uz)), field.density.shape[2:])  # [8, K0]
     grad_on = torch.is_grad_enabled() and field.density.requires_grad
     sigma = field.activate(gather_corners(field.density, corners)[0])  # [K0]
