@@ -222,16 +222,6 @@ class VoxelField(torch.nn.Module):
         out = F.grid_sample(grid, g, mode="bilinear", padding_mode="border", align_corners=True)  # [1, C, 1, 1, K]
         return out.reshape(grid.shape[1], -1).t().reshape(*shape, grid.shape[1])
 
-    def sample_normalized(self, grid: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        """Trilinear lookup at points already divided by bound, g [K, 3] -> [C, K] channel-first
-        (the renderer's hot path: no transpose, contiguous per channel). With a gradient to the grid
-        it is :func:`trilinear_gather` (the same values; its backward is about twice as fast as
-        grid_sample's on a CPU), without one grid_sample (its forward is faster)."""
-        if grid.requires_grad and torch.is_grad_enabled():
-            return trilinear_gather(grid, g)
-        out = F.grid_sample(grid, g.view(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border", align_corners=True)
-        return out.view(grid.shape[1], -1)
-
     def activate(self, raw: torch.Tensor) -> torch.Tensor:
         """σ from interpolated raw density (adds the shift, applies the activation)."""
         return density_activation(raw + self.config.density_shift, self.config.density_activation)
