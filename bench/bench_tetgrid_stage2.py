@@ -12,8 +12,8 @@ preset, seed 0) into OUT/stage1: for 3 plain core prompts by default (what `make
 10 minutes on 2 cores), for all 8 with `--full`. The twenty-first session's measurement was
 `--fixtures DIR --grids regular:16 regular:20 regular:24 adaptive:0.08 --seeds 0 1 2 --workers 2`.
 
-Scored per run with `meshfusion.eval.metrics.evaluate_toy_mesh`: the Chamfer-L1 of the stage-2 and
-final meshes, normal consistency, genus and faces. The tet count comes from `stage2/stats.json`
+Scored with `meshfusion.eval.metrics.evaluate_toy_mesh`: the Chamfer-L1, normal consistency, genus
+and faces of each run's stage-2 and final meshes, and of each fixture's stage-1 mesh once. The tet count comes from `stage2/stats.json`
 and the stage-2 wall time from `run.json`. A run that fails is a row with its error, not a lost
 bench. Writes OUT/rows.jsonl, OUT/bench.md (the means per grid with the spread of the per-seed
 means, and a table per prompt) and OUT/bench.png. Wall times compare only within one bench, since
@@ -78,30 +78,43 @@ def copy_fixture(fixture: Path, dest: Path, seed: int) -> str:
     return run["prompt"]
 
 
-def score(run_dir: Path, prompt: str) -> dict:
+def mesh_score(mesh_path: Path, prompt: str) -> dict:
+    """Chamfer-L1, normal consistency, genus and faces of one mesh against the prompt's true shape."""
     import trimesh
 
     from meshfusion.eval.metrics import evaluate_toy_mesh
     from meshfusion.prompt import parse_toy_prompt
 
-    out: dict = {}
-    for stage in ("stage1", "stage2", "stage3"):
-        r = evaluate_toy_mesh(trimesh.load(run_dir / stage / "mesh.ply", process=False), parse_toy_prompt(prompt), n=60_000)
-        out[stage] = {k: r[k] for k in ("chamfer_l1", "normal_consistency", "genus", "faces")}
+    r = evaluate_toy_mesh(trimesh.load(mesh_path, process=False), parse_toy_prompt(prompt), n=60_000)
+    return {k: r[k] for k in ("chamfer_l1", "normal_consistency", "genus", "faces")}
+
+
+def fixture_score(fixture: Path) -> dict:
+    """The fixture's stage-1 mesh scored once (every grid and seed shares it), or its error."""
+    try:
+        return mesh_score(fixture / "stage1" / "mesh.ply", json.loads((fixture / "run.json").read_text())["prompt"])
+    except Exception as e:  # an incomplete fixture folder: its rows fail
+        return {"error": f"bad fixture: {e}"}
+
+
+def score(run_dir: Path, prompt: str) -> dict:
+    out = {stage: mesh_score(run_dir / stage / "mesh.ply", prompt) for stage in ("stage2", "stage3")}
     out["tets"] = json.loads((run_dir / "stage2" / "stats.json").read_text())["tets"]
     out["stage2_wall_s"] = json.loads((run_dir / "run.json").read_text())["stages"]["stage2"]["wall_time_s"]
     return out
 
 
-def run_one(fixture: Path, grid: str, seed: int, out: Path) -> dict:
+def run_one(fixture: Path, stage1: dict, grid: str, seed: int, out: Path) -> dict:
     run_dir = out / "runs" / f"{grid.replace(':', '-')}-s{seed}" / fixture.name
+    if "error" in stage1:
+        return {"grid": grid, "seed": seed, "prompt": fixture.name, "error": stage1["error"]}
     try:
         prompt = copy_fixture(fixture, run_dir, seed)
     except (OSError, KeyError, ValueError) as e:  # an incomplete fixture folder: a failed row
         return {"grid": grid, "seed": seed, "prompt": fixture.name, "error": f"bad fixture: {e}"}
     cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--stages", "2,3", "--preset", "default", "--out", str(run_dir),
            "--seed", str(seed), "--set", "threads=1", "--set", "report=false", *grid_settings(grid)]
-    row = {"grid": grid, "seed": seed, "prompt": prompt}
+    row = {"grid": grid, "seed": seed, "prompt": prompt, "stage1": stage1}
     r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
         return row | {"error": (r.stderr.strip().splitlines() or ["?"])[-1]}
@@ -205,7 +218,8 @@ def main(argv=None) -> int:
                 if not fixtures:
                     raise SystemExit("error: no stage-1 fixture could be made (see the lines above)")
             seeds, grids = list(dict.fromkeys(args.seeds)), list(dict.fromkeys(args.grids))
-            jobs = [(f, g, s) for s in seeds for g in grids for f in fixtures]
+            stage1 = dict(zip(fixtures, pool.map(fixture_score, fixtures)))
+            jobs = [(f, stage1[f], g, s) for s in seeds for g in grids for f in fixtures]
             rows = []
             with open(args.out / "rows.jsonl", "w") as log:
                 for row in pool.map(lambda j: run_one(*j, args.out), jobs):
