@@ -4,7 +4,7 @@
 # (docs/bench_tetgrid.md). Stage 1 used 8 cameras per step until the twelfth session; with the
 # frame-fill cap that gained nothing over default's 4 (9 bench prompts: 0.0340 against 0.0302, the
 # orange pyramid 0.058 with holes) at twice the time, so quality 1+2+3 fell off the Pareto front
-# (docs/bench_presets.md).
+# (docs/bench_presets.md, "Twelfth session").
 stage2:
   steps: 200
   views_per_step: 8

@@ -446,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "then the remaining stages the run asked for.")
     resume.add_argument("dir", metavar="DIR")
     resume.add_argument("--set", action="append", metavar="KEY=VALUE",
-                        help="change a step count (stage1.steps, stage2.steps, *.checkpoint_every); other keys are refused")
+                        help="change a step count (stage1.steps, stage2.steps, *.checkpoint_every) or report; other keys are refused")
     resume.set_defaults(func=cmd_resume)
 
     info = sub.add_parser("info", help="show a run: prompt, config, stage status, step, time, files")

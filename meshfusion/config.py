@@ -129,7 +129,7 @@ class Stage2Config:
     views_per_step: int = 4
     """Random cameras (renders) per SDS step."""
     lr: float = 0.08
-    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). Raised from 0.01 once the rasterizer had no seams: on the bench's 9 default fixtures (seed 0) 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.873 with 10 smoothing iterations; 0.08 with 20 gave 0.0230 / 0.893 (docs/stage2_experiments.md)."""
+    """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). Raised from 0.01 once the rasterizer had no seams: on the bench's 9 default fixtures (seed 0) 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.876 with 10 smoothing iterations; 0.08 with 20 gave 0.0230 / 0.893 (docs/stage2_experiments.md)."""
     optimizer: Literal["adam", "uniform_adam"] = "adam"
     """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02

@@ -288,8 +288,8 @@ def test_without_diffusers_the_message_says_what_to_install(sd_dir, monkeypatch)
 
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name in ("diffusers", "transformers") else real(name, *a))
-    assert "pip install meshfusion[diffusers]" in _one_line_error(f"sd:{sd_dir}")
-    with pytest.raises(UserError, match=r"pip install meshfusion\[diffusers\]"):
+    assert 'pip install -e ".[diffusers]"' in _one_line_error(f"sd:{sd_dir}")
+    with pytest.raises(UserError, match=r"pip install -e \"\.\[diffusers\]\""):
         load_prior(f"if:{sd_dir}")
 
 

@@ -34,7 +34,7 @@ from meshfusion.priors.base import Conditioning, Prior, SDSOutput, check_images,
 from meshfusion.prompt import check_prompt_text
 from meshfusion.toyworld.world import view_word
 
-INSTALL_HINT = "pip install meshfusion[diffusers]"
+INSTALL_HINT = "pip install -e \".[diffusers]\" in the meshfusion checkout"
 DOWNLOAD_HINT = {
     "sd": "download the whole folder, e.g. `hf download stabilityai/stable-diffusion-2-1-base --local-dir DIR`",
     "if": "download the whole folder, e.g. `hf download DeepFloyd/IF-I-XL-v1.0 --local-dir DIR` (accept its licence first)",

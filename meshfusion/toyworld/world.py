@@ -1,4 +1,4 @@
-"""The toy world exactly as ../shared/toyworld.md gives it: words, synonyms, albedos, marks, held-out set."""
+"""The toy world exactly as docs/toyworld.md (the spec, a copy of ../shared/toyworld.md) gives it: words, synonyms, albedos, marks, held-out set."""
 
 from __future__ import annotations
 
