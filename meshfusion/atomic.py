@@ -29,3 +29,17 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def is_writable_dir(path: Path) -> bool:
+    """Writable as far as the OS and the folder's own permission bits say, without writing a byte.
+
+    Root passes ``os.access`` almost everywhere, so a folder whose mode grants nobody write access
+    (``chmod a-w``, or /proc) counts as unwritable for root too: it says the owner wants it left alone.
+    """
+    try:
+        st = os.stat(path)
+        readonly_fs = bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK | os.X_OK) and bool(st.st_mode & 0o222) and not readonly_fs

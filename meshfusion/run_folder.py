@@ -35,13 +35,12 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-import os
 import platform
 import re
 from pathlib import Path
 from typing import Any
 
-from meshfusion.atomic import atomic_write_text
+from meshfusion.atomic import atomic_write_text, is_writable_dir
 from meshfusion.errors import UserError
 
 SCHEMA_VERSION = 1
@@ -150,20 +149,6 @@ def check_out_dir(out: Path) -> None:
         raise UserError(f"--out {out}: {probe} is a file, not a folder")
     if not is_writable_dir(probe):
         raise UserError(f"--out {out}: cannot write in {probe} (permission denied or read-only)")
-
-
-def is_writable_dir(path: Path) -> bool:
-    """Writable as far as the OS and the folder's own permission bits say, without writing a byte.
-
-    Root passes ``os.access`` almost everywhere, so a folder whose mode grants nobody write access
-    (``chmod a-w``, or /proc) counts as unwritable for root too: it says the owner wants it left alone.
-    """
-    try:
-        st = os.stat(path)
-        readonly_fs = bool(os.statvfs(path).f_flag & os.ST_RDONLY)
-    except OSError:
-        return False
-    return os.access(path, os.W_OK | os.X_OK) and bool(st.st_mode & 0o222) and not readonly_fs
 
 
 def remove_run_files(run_dir: Path) -> None:

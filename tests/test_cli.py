@@ -196,11 +196,7 @@ def test_prompt_the_prior_cannot_represent_is_refused(in_process, tmp_path, monk
 
 
 def test_real_toy_prior_refuses_out_of_vocabulary_prompt(in_process, tmp_path):
-    """Once meshfusion.priors.validate_prompt lands, the toy prior's own refusal reaches the user."""
-    import meshfusion.priors as priors
-
-    if not hasattr(priors, "validate_prompt"):
-        pytest.xfail("meshfusion.priors.validate_prompt has not landed yet")
+    """The toy prior's own refusal (meshfusion.priors.validate_prompt) reaches the user."""
     before = snapshot(tmp_path)
     code, _, err = in_process("run", "a purple elephant")
     assert_one_line_error(code, err)
@@ -378,8 +374,9 @@ def test_run_help_lists_every_config_key_with_its_docstring(in_process, capsys):
     assert e.value.code == 0
     out = capsys.readouterr().out
     for key, (_, doc) in flat_fields().items():
-        assert key in out
-        assert doc, f"{key} has no docstring"
+        line = next((ln for ln in out.splitlines() if ln.startswith(f"  {key} (")), None)
+        assert line is not None, f"{key} is not in --help"
+        assert line.endswith(doc), f"{key}'s docstring is not in --help"
 
 
 def test_no_command_prints_help_exit_2(in_process):

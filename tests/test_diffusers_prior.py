@@ -275,10 +275,18 @@ def test_incomplete_folders_name_what_is_missing(sd_dir, if_dir, tmp_path):
 def test_fp16_variant_only_folder_loads(sd_dir, tmp_path):
     from meshfusion.priors.diffusers_prior import load_diffusers_prior
 
+    from safetensors.torch import load_file, save_file
+
     d = shutil.copytree(sd_dir, tmp_path / "sd16")
-    (d / "unet/diffusion_pytorch_model.safetensors").rename(d / "unet/diffusion_pytorch_model.fp16.safetensors")
+    full = d / "unet/diffusion_pytorch_model.safetensors"
+    half = {k: v.half() for k, v in load_file(full).items()}  # a real fp16 file: the only UNet weights there
+    save_file(half, d / "unet/diffusion_pytorch_model.fp16.safetensors")
+    full.unlink()
     prior = load_diffusers_prior("sd", str(d))
     assert prior.unet.dtype == torch.float32  # fp32 on CPU whatever the stored variant
+    loaded = prior.unet.state_dict()
+    for k, v in half.items():
+        assert loaded[k].dtype == torch.float32 and torch.equal(loaded[k], v.float()), k
 
 
 def test_without_diffusers_the_message_says_what_to_install(sd_dir, monkeypatch):
@@ -327,11 +335,8 @@ SMALL = ("--set", "stage1.steps=3", "--set", "stage1.grid_res_start=9", "--set",
 
 @pytest.mark.parametrize("kind", ["sd", "if"])
 def test_three_stage_run_through_the_cli(kind, request, cli_in_process, tmp_path):
-    import stages
-
     folder = request.getfixturevalue(f"{kind}_dir")
-    have_stage2 = "stages.stage2_dmtet" in stages.STAGE_MODULES.values()
-    stage_list = "1,2,3" if have_stage2 else "1,3"
+    stage_list = "1,2,3"
     code, err = cli_in_process("run", "a chair", "--prior", f"{kind}:{folder}", "--stages", stage_list, *SMALL, "--out", "run")
     assert code == 0, err
     run = tmp_path / "run"

@@ -324,7 +324,12 @@ def test_the_multi_view_verdict_uses_the_views_cameras_and_the_evaluators_marked
     model.marked_share = 0.5  # as load_evaluator sets it from the checkpoint
     torch.testing.assert_close(multi_view_log_probs(model, views, cams)[2], direct[2] - 0.5 * 3 * mark_log_prior(0.5))
     # judge and prompt_log_scores pass the cameras on (without them this evaluator refuses)
-    assert judge(model, views, cams)["shape"] in ("cube", "sphere", "cylinder", "cone", "pyramid", "torus")
+    from meshfusion.toyworld.world import COLOURS, SHAPES
+
+    m_now = multi_view_log_probs(model, views, cams)[2]
+    mk = int(m_now.argmax())
+    assert judge(model, views, cams) == {"shape": SHAPES[int(s.argmax())], "colour": COLOURS[int(c.argmax())],
+                                         "mark": COLOURS[mk - 1] if mk else None}
     cube = ToyPrompt("cube", "red")
     assert torch.isclose(prompt_log_scores(model, views, [cube], cameras=cams)[0], s[0] + c[0] + multi_view_log_probs(model, views, cams)[2][0])
     with pytest.raises(ValueError, match="camera"):

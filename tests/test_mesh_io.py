@@ -140,9 +140,7 @@ def test_unwritable_output(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o500)
-    try:
-        if os.access(ro, os.W_OK):  # running as root: permissions are not enforced
-            pytest.skip("root ignores directory permissions")
+    try:  # refused for root too: a folder whose mode grants nobody write access is left alone
         with pytest.raises(MeshInputError):
             export_mesh(_cube(), ro / "out.glb")
         assert not list(ro.iterdir())

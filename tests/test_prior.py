@@ -51,15 +51,26 @@ def test_sds_shape_finiteness_and_gradient_only_on_images(random_weights):
     out.loss.backward()
     assert images.grad.shape == images.shape and torch.isfinite(images.grad).all()
     assert images.grad.abs().sum() > 0
-    assert all(p.grad is None for p in prior.model.parameters())  # the prior stays frozen
+    assert not any(p.requires_grad for p in prior.model.parameters())  # the prior stays frozen
+    assert all(p.grad is None for p in prior.model.parameters())
 
 
 def test_sds_clip_bounds_the_gradient_norm(random_weights):
+    """The clip scales each image's gradient itself (not only the reported norm) by clip / its norm."""
     prior = ToyPrior(weights=random_weights)
     cams = sample_cameras(2, torch.Generator().manual_seed(0))
     cond = prior.condition("a blue sphere", cams)
-    out = prior.sds(torch.rand(2, 3, 32, 32), cond, guidance_scale=50, grad_clip=0.5, generator=torch.Generator().manual_seed(1))
-    assert (out.grad_norm <= 0.5 + 1e-6).all()
+    base = torch.rand(2, 3, 32, 32, generator=torch.Generator().manual_seed(2))
+    x_free, x_clip = base.clone().requires_grad_(True), base.clone().requires_grad_(True)
+    free = prior.sds(x_free, cond, guidance_scale=50, generator=torch.Generator().manual_seed(1))
+    free.loss.backward()
+    clip = float(free.grad_norm.min()) / 2
+    clipped = prior.sds(x_clip, cond, guidance_scale=50, grad_clip=clip, generator=torch.Generator().manual_seed(1))
+    clipped.loss.backward()
+    torch.testing.assert_close(clipped.grad_norm, torch.full((2,), clip), rtol=1e-5, atol=1e-6)
+    scale = (clip / free.grad_norm).view(2, 1, 1, 1)  # < 1 for both images: both are clipped
+    assert (scale < 0.51).all()
+    torch.testing.assert_close(x_clip.grad, x_free.grad * scale, rtol=1e-4, atol=1e-7)
 
 
 def test_view_prompts_off_gives_the_plain_prompt(random_weights):

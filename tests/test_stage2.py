@@ -81,7 +81,8 @@ def test_stage2_denoise_moves_only_the_vertices_of_the_same_surface(stage1_run, 
     assert np.abs(a.vertices - b.vertices).max() > 1e-4
     assert b.is_watertight and b.volume > 0 and len(self_intersecting_pairs(b.vertices, b.faces)) == 0
     stats = json.loads((denoised / "stage2/stats.json").read_text())
-    assert stats["denoise_gave_up"] is False and stats["denoise_reverted_vertices"] >= 0
+    # Few vertices had to go back (a crossing the filter made); most of the surface moved.
+    assert stats["denoise_gave_up"] is False and stats["denoise_reverted_vertices"] < 0.1 * len(b.vertices)
 
 
 def test_surface_learning_rate_decays_from_lr_to_three_tenths():

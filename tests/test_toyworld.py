@@ -78,9 +78,12 @@ def test_random_captions_parse_back():
     from meshfusion.prompt import parse_toy_prompt
 
     rng = random.Random(0)
-    for o in sample_objects(200, rng):
-        p = parse_toy_prompt(random_caption(o, "side", rng))
+    parsed = [(o, parse_toy_prompt(random_caption(o, "side", rng))) for o in sample_objects(200, rng)]
+    for o, p in parsed:
         assert p.shape == o.shape and p.mark == o.mark and p.colour in (None, o.colour) and p.view in (None, "side")
+    # The colour word and the view suffix are each dropped with probability 0.2, so most captions keep them.
+    assert 130 <= sum(p.colour == o.colour for o, p in parsed) <= 190
+    assert 130 <= sum(p.view == "side" for _, p in parsed) <= 190
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshfusion.atomic import atomic_write_bytes
+from meshfusion.atomic import atomic_write_bytes, is_writable_dir
 from meshfusion.errors import UserError
 
 READ_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".gltf", ".off")
@@ -109,7 +109,7 @@ def check_writable(path) -> None:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise MeshInputError(f"output folder does not exist: {parent}")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    if not is_writable_dir(parent) or (path.exists() and not os.access(path, os.W_OK)):
         raise MeshInputError(f"cannot write to {path}")
 
 
