@@ -25,7 +25,7 @@ import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
-from meshfusion.eval.bench import CORE_PROMPTS, Chain, Job, _child_env, chart, markdown, run_chain_safely, score_run, summarise
+from meshfusion.eval.bench import CORE_PROMPTS, Chain, Job, _child_env, chart, last_error_line, markdown, run_chain_safely, score_run, summarise
 from meshfusion.eval.run_eval import finite_or_null
 from meshfusion.run_folder import slugify
 
@@ -47,7 +47,7 @@ def quality_on_copy(default_job: Job) -> list[dict]:
     row = {"config": "quality 1+2+3", "chain": "quality", "stages": "1+2+3", "prompt": prompt, "seed": 0, "tags": ["core"],
            "returncode": r.returncode, "process_wall_s": round(time.time() - t0, 2)}
     if r.returncode != 0:
-        return [row | {"error": (r.stderr.strip().splitlines() or ["?"])[-1]}]
+        return [row | {"error": last_error_line(r)}]
     return [row | score_run(quality_dir)]
 
 

@@ -32,7 +32,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from meshfusion.eval.bench import CORE_PROMPTS, _child_env, mean_of
+from meshfusion.eval.bench import CORE_PROMPTS, _child_env, last_error_line, mean_of
 from meshfusion.run_folder import slugify
 
 PLAIN_CORE = [p for p in CORE_PROMPTS if " with " not in p]
@@ -61,7 +61,7 @@ def make_fixture(prompt: str, folder: Path) -> Path | str:
            "--seed", "0", "--set", "report=false", "--force"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
-        return f"stage 1 of {prompt!r} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}"
+        return f"stage 1 of {prompt!r} failed: {last_error_line(r)}"
     return folder
 
 
@@ -117,7 +117,7 @@ def run_one(fixture: Path, stage1: dict, grid: str, seed: int, out: Path) -> dic
     row = {"grid": grid, "seed": seed, "prompt": prompt, "stage1": stage1}
     r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
-        return row | {"error": (r.stderr.strip().splitlines() or ["?"])[-1]}
+        return row | {"error": last_error_line(r)}
     try:
         return row | score(run_dir, prompt)
     except Exception as e:  # an unreadable mesh or stats file: a failed row

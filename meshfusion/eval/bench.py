@@ -82,6 +82,11 @@ def _child_env() -> dict:
     return env
 
 
+def last_error_line(r: subprocess.CompletedProcess) -> str:
+    """The last line a failed child wrote to stderr (its one-line error), "?" when it wrote none."""
+    return (r.stderr.strip().splitlines() or ["?"])[-1]
+
+
 def run_chain(job: Job) -> list[dict]:
     """Run one chain in its folder; one row per stage combination."""
     rows = []
@@ -96,7 +101,7 @@ def run_chain(job: Job) -> list[dict]:
         row = {"config": f"{job.chain.name} {combo}", "chain": job.chain.name, "stages": combo, "prompt": job.prompt,
                "seed": job.seed, "tags": list(job.tags), "returncode": r.returncode, "process_wall_s": round(time.time() - t0, 2)}
         if r.returncode != 0:
-            row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
+            row["error"] = last_error_line(r)
             rows.append(row)
             # the later combinations build on this one: each is a failed run too
             rows += [row | {"config": f"{job.chain.name} {c}", "stages": c, "error": f"{combo} failed: {row['error']}"}
@@ -119,7 +124,7 @@ def score_run(run_dir: Path) -> dict:
     """The bench's columns from `meshfusion eval DIR --json` (run in a child process)."""
     r = subprocess.run([sys.executable, "-m", "meshfusion", "eval", str(run_dir), "--json"], capture_output=True, text=True, env=_child_env())
     if r.returncode != 0:
-        return {"eval_error": (r.stderr.strip().splitlines() or ["?"])[-1]}
+        return {"eval_error": last_error_line(r)}
     ev = json.loads(r.stdout)
     acc = ev.get("accuracy", {})
     keys = ("chamfer_l1", "fscore_1pct", "fscore_2pct", "normal_consistency", "volumetric_iou", "shape_right", "colour_right",

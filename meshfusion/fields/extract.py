@@ -5,11 +5,11 @@ whose level set {σ ≥ σ*} has the same silhouettes as the rendered object. A 
 inside the silhouette of {σ ≥ L} exactly when the largest σ along its ray is ≥ L, and
 inside the rendered object when its accumulated alpha is ≥ 0.5; σ* is the L that
 maximises the IoU of the two masks over 12 views spanning the training cameras
-(toyworld.md draws elevations from −10° to 80°; the views sit at −10°, 15° and 75°, all round). Why: the prior only ever judged the
-field through its renders, so the mesh should look like them; a level fixed in advance
-cannot know how soft the field's edges are (a soft edge renders opaque well outside
-any one-step level because grazing rays cross a lot of thin fog; measured in
-tests/test_fields.py).
+(toyworld.md draws elevations from −10° to 80°; the views sit at −10°, 15° and 75°, all
+round). Why: the prior only ever judged the field through its renders, so the mesh should
+look like them; a level fixed in advance cannot know how soft the field's edges are (a soft
+edge renders opaque well outside any one-step level because grazing rays cross a lot of thin
+fog; measured in tests/test_fields.py).
 
 Fallback (``rule="step"``, and when no pixel renders opaque): σ* = ln 2 / δ, the density
 at which one render step of length δ has opacity 0.5, δ = 2·bound / n_samples (the bin
