@@ -107,6 +107,8 @@ def _optical_depth_before(tau: torch.Tensor, idx: torch.Tensor, ray: torch.Tenso
     """Σ_{j<i} τ_j along each ray for packed samples (τ [K], flat index idx [K] into
     n_rays·n_samples, ray = idx // n_samples, sorted). Dense per-ray cumsum when most samples
     are present, a packed segment sum when few are (whichever touches less memory)."""
+    if idx.shape[0] == n_rays * n_samples:  # every sample: idx is 0, 1, 2, ...
+        return torch.cumsum(tau.view(n_rays, n_samples), dim=1).view(-1) - tau
     if idx.shape[0] > 0.2 * n_rays * n_samples:
         full = torch.zeros(n_rays * n_samples, device=tau.device, dtype=tau.dtype).index_put((idx,), tau)
         return torch.cumsum(full.view(n_rays, n_samples), dim=1).view(-1).index_select(0, idx) - tau
@@ -126,6 +128,12 @@ def _segment_cumsum(x: torch.Tensor, segment: torch.Tensor, exclusive: bool = Fa
     seg_id = torch.cumsum(first, dim=0) - 1
     base = c_excl[first].index_select(0, seg_id)
     return ((c_excl if exclusive else c) - base).to(x.dtype)
+
+
+def _subset(mask: torch.Tensor, total: int) -> torch.Tensor | None:
+    """The indices [K] where ``mask`` [total] is true, or None when it is true everywhere."""
+    index = mask.nonzero().squeeze(1)
+    return None if index.shape[0] == total else index
 
 
 def render_rays(
@@ -172,13 +180,17 @@ def render_rays(
     ux, uy, uz = (torch.addcmul(o_c[:, a : a + 1], t, d_c[:, a : a + 1]) for a in range(3))  # [Nh, S] each
 
     # Everything below is packed: one entry per sample that is evaluated, ordered by ray.
-    if skip_empty:
-        idx = field.occupied_cells_xyz(ux, uy, uz).view(-1).nonzero().squeeze(1)  # [K0] flat index into Nh·S
-    else:
+    # A subset that turns out to be every sample is not copied (``_subset`` gives None): the
+    # first steps of stage 1 render a fog in which no sample is skipped.
+    idx = _subset(field.occupied_cells_xyz(ux, uy, uz).view(-1), nh * s) if skip_empty else None  # [K0] into Nh·S
+    if idx is None:
         idx = torch.arange(nh * s, device=device)
+        points = (ux.reshape(-1), uy.reshape(-1), uz.reshape(-1))
+    else:
+        points = tuple(c.view(-1).index_select(0, idx) for c in (ux, uy, uz))
     # The 8 grid vertices around each sample and their weights, found once and shared by the
     # density, albedo and normal lookups.
-    corners = trilinear_corners(*(c.view(-1).index_select(0, idx) for c in (ux, uy, uz)), field.density.shape[2:])  # [8, K0]
+    corners = trilinear_corners(*points, field.density.shape[2:])  # [8, K0]
     grad_on = torch.is_grad_enabled() and field.density.requires_grad
     sigma = field.activate(gather_corners(field.density, corners)[0])  # [K0]
     evaluated = None  # [K] the samples kept of the K0, when early termination drops some
@@ -187,30 +199,36 @@ def render_rays(
         with torch.no_grad():
             ray0 = torch.div(idx, s, rounding_mode="floor")
             before0 = _optical_depth_before(sigma * delta.index_select(0, ray0), idx, ray0, nh, s)
-            evaluated = (before0 < -math.log(early_stop)).nonzero().squeeze(1)
-        idx, sigma = idx.index_select(0, evaluated), sigma.index_select(0, evaluated)
+            evaluated = _subset(before0 < -math.log(early_stop), idx.shape[0])
+        if evaluated is not None:
+            idx, sigma = idx.index_select(0, evaluated), sigma.index_select(0, evaluated)
 
     ray_k = torch.div(idx, s, rounding_mode="floor")  # [K] hit-ray of each sample
     tau = sigma * delta.index_select(0, ray_k)  # [K] optical depth of each sample
     before = _optical_depth_before(tau, idx, ray_k, nh, s)  # [K] optical depth in front of each sample
     w_k = torch.exp(-before) - torch.exp(-(before + tau))  # [K] NeRF eq. 3 as T_i − T_{i+1}
     alpha_h = torch.zeros(nh, device=device, dtype=w_k.dtype).index_add(0, ray_k, w_k)  # [Nh]
-    t_k = t.view(-1).index_select(0, idx)
+    t_k = t.view(-1) if idx.shape[0] == nh * s else t.view(-1).index_select(0, idx)
     depth_h = torch.zeros(nh, device=device, dtype=w_k.dtype).index_add(0, ray_k, w_k * t_k) / alpha_h.clamp_min(1e-6)
 
     # Shade only the samples that matter. Per-sample vectors are kept channel-first ([3, K2]):
     # reductions over a trailing dimension of 3 are several times slower on CPU.
-    keep = (w_k.detach() > min_weight).nonzero().squeeze(1)
-    sidx = idx.index_select(0, keep)  # [K2]
-    w_s = w_k.index_select(0, keep)  # [K2]
-    ray_of_s = ray_k.index_select(0, keep)  # [K2] index into the Nh hit rays
+    keep = _subset(w_k.detach() > min_weight, w_k.shape[0])  # [K2] of the K, or None for all
+    if keep is None:
+        sidx, w_s, ray_of_s = idx, w_k, ray_k
+        shade_corners = corners if evaluated is None else corners.select(evaluated)
+    else:
+        sidx = idx.index_select(0, keep)  # [K2]
+        w_s = w_k.index_select(0, keep)  # [K2]
+        ray_of_s = ray_k.index_select(0, keep)  # [K2] index into the Nh hit rays
+        shade_corners = corners.select(keep if evaluated is None else evaluated.index_select(0, keep))
     grids = []
     if shading != "textureless":
         grids.append(field.albedo)
     if need_normals:
         grids.append(field.density_gradient_grid())
     grid = torch.cat(grids, dim=1) if len(grids) > 1 else grids[0]
-    feats = gather_corners(grid, corners.select(keep if evaluated is None else evaluated.index_select(0, keep)))  # [C, K2]
+    feats = gather_corners(grid, shade_corners)  # [C, K2]
     out: dict = {}
     if shading == "textureless":
         albedo = torch.ones(3, sidx.shape[0], device=device)
