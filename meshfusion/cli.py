@@ -324,7 +324,7 @@ def cmd_clean(args: argparse.Namespace) -> int:
         max_error=args.max_error if args.max_error is not None else defaults.max_error,
         max_faces=args.max_faces,
         min_component_fraction=args.min_component_fraction,
-        planar=planar_settings(not args.no_flatten, defaults.planar_angle_deg, defaults.planar_max_move),
+        planar=planar_settings(not args.no_flatten, defaults.planar_angle_deg, defaults.planar_max_move, not args.no_polyhedron),
     )
     mesh_io.export_mesh(result.mesh, dst)
     report_path = dst.with_name(dst.stem + ".quality.json")
@@ -462,6 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="drop components below this fraction of the largest one's area (default 0.02)")
     clean.add_argument("--no-flatten", action="store_true",
                        help="do not flatten the mesh's flat sides before simplifying (stage3.flatten_planes=false)")
+    clean.add_argument("--no-polyhedron", action="store_true",
+                       help="never replace the mesh by the convex polyhedron its flat sides close (stage3.polyhedron_from_planes=false)")
     clean.set_defaults(func=cmd_clean)
 
     ev = sub.add_parser("eval", help="score a run: accuracy against the toy ground truth, mesh quality, capacity, timings")

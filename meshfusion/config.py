@@ -194,6 +194,13 @@ class Stage3Config:
     """A flat side's faces have (smoothed) normals within this angle of the side's mean normal."""
     planar_max_move: float = 0.05
     """Flattening moves no vertex further than this fraction of the bounding-box diagonal."""
+    polyhedron_from_planes: bool = True
+    """Where four or more flat sides close a convex polyhedron (a box, a wedge) whose mean distance
+    to the mesh is within max_error, and no point farther than twice planar_max_move, that
+    polyhedron is the result: a box's geometry ends with 12 triangles, its edges and corners sharp,
+    where flattening left SDS's rounded edges and corners with 82–240 faces; one more plane through
+    the surface no flat side covers may close it (a rounded-off bottom). Needs flatten_planes
+    (docs/stage3_flatten.md)."""
 
 
 @dataclass

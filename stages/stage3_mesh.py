@@ -42,7 +42,8 @@ class MeshCleanupStage:
             max_error=self.cfg.max_error,
             max_faces=self.cfg.max_faces,
             min_component_fraction=self.cfg.min_component_fraction,
-            planar=planar_settings(self.cfg.flatten_planes, self.cfg.planar_angle_deg, self.cfg.planar_max_move),
+            planar=planar_settings(self.cfg.flatten_planes, self.cfg.planar_angle_deg, self.cfg.planar_max_move,
+                                   self.cfg.polyhedron_from_planes),
         )
         self.mesh = result.mesh
         # Through JSON once so the report is what a checkpoint round trip gives back.

@@ -5,7 +5,7 @@ import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
 from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes,
-                                    project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
+                                    plane_of_uncovered_surface, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
                                     smoothed_normals, solidity)
 
 
@@ -177,7 +177,7 @@ def test_flattening_never_makes_the_surface_cross_itself():
 def test_clean_mesh_makes_a_bumpy_cube_a_few_triangles():
     m = _bumpy(_cube(), 0.01)
     plain = clean_mesh(m, max_error=0.005)
-    flat = clean_mesh(m, max_error=0.005, planar=PlanarSettings())
+    flat = clean_mesh(m, max_error=0.005, planar=PlanarSettings(polyhedron=False))
     assert len(plain.mesh.faces) > 200  # the bumps (±0.01) exceed the bound (0.0087): it cannot merge them
     assert len(flat.mesh.faces) <= 24  # a cube needs 12
     assert flat.mesh.is_watertight
@@ -193,3 +193,92 @@ def test_clean_mesh_leaves_a_sphere_as_it_was():
     assert flat.report["planar"]["regions"] == 0
     np.testing.assert_array_equal(flat.mesh.faces, plain.mesh.faces)
     np.testing.assert_allclose(flat.mesh.vertices, plain.mesh.vertices)
+
+
+_CUBE_PLANES = np.array([[1, 0, 0, 0.5], [-1, 0, 0, 0.5], [0, 1, 0, 0.5], [0, -1, 0, 0.5], [0, 0, 1, 0.5], [0, 0, -1, 0.5]], dtype=float)
+
+
+def test_polyhedron_of_a_cubes_six_planes_and_of_none_with_a_side_missing():
+    v, f = polyhedron_of_planes(_CUBE_PLANES, np.zeros(3), merge=0.01)
+    cube = trimesh.Trimesh(v, f, process=False)
+    assert len(v) == 8 and len(f) == 12
+    assert cube.is_volume and abs(cube.volume - 1.0) < 1e-9
+    np.testing.assert_allclose(np.sort(np.abs(v).ravel()), 0.5)
+    assert polyhedron_of_planes(_CUBE_PLANES[[0, 1, 2, 4, 5]], np.zeros(3), merge=0.01) is None  # open at the bottom
+    assert polyhedron_of_planes(_CUBE_PLANES, np.array([0.6, 0.0, 0.0]), merge=0.01) is None  # not inside
+
+
+def _pyramid_planes(apex_jitter: float) -> np.ndarray:
+    """The toy pyramid (base y = −0.4, side 0.8, apex (0, 0.4, 0)); one side plane pushed out by apex_jitter."""
+    planes = [[0.0, -1.0, 0.0, 0.4]]
+    for sx, sz in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        n = np.array([sx * 0.8, 0.4, sz * 0.8])  # through (±0.4, −0.4, ·) and the apex
+        n /= np.linalg.norm(n)
+        planes.append([*n, float(n @ [0.0, 0.4, 0.0])])
+    planes = np.array(planes)
+    planes[1, 3] += apex_jitter
+    return planes
+
+
+def test_polyhedron_merges_corners_where_planes_nearly_meet():
+    exact = polyhedron_of_planes(_pyramid_planes(0.0), np.zeros(3), merge=0.02)
+    assert len(exact[0]) == 5 and len(exact[1]) == 6
+    split = polyhedron_of_planes(_pyramid_planes(0.004), np.zeros(3), merge=1e-6)
+    merged = polyhedron_of_planes(_pyramid_planes(0.004), np.zeros(3), merge=0.02)
+    assert len(split[0]) > 5  # four side planes that miss one point make a tiny ridge at the apex
+    assert len(merged[0]) == 5 and len(merged[1]) == 6
+    assert abs(trimesh.Trimesh(*merged).volume - 0.8**2 * 0.8 / 3) < 0.005
+
+
+def test_clean_mesh_closes_a_bumpy_cube_into_twelve_triangles():
+    m = _bumpy(_cube(), 0.01)
+    m.visual.vertex_colors = np.tile([200, 30, 30, 255], (len(m.vertices), 1)).astype(np.uint8)
+    closed = clean_mesh(m, max_error=0.005, planar=PlanarSettings())
+    assert closed.report["polyhedron"]["accepted"] and closed.report["polyhedron"]["planes"] == 6
+    assert len(closed.mesh.faces) == 12 and closed.mesh.is_watertight and closed.mesh.is_winding_consistent
+    assert _distance_to_cube_sides(np.asarray(closed.mesh.vertices)).max() < 0.01
+    assert closed.report["polyhedron"]["mean_distance_relative"] < 0.005
+    np.testing.assert_array_equal(np.asarray(closed.mesh.visual.vertex_colors)[:, :3], np.tile([200, 30, 30], (8, 1)))
+
+
+def test_clean_mesh_keeps_a_concave_block_whose_planes_close_too_far_from_it():
+    """An L-shaped block has eight flat sides; the convex polyhedron of all their half-spaces is the
+    small box where both arms overlap, far from the block, so flattening gives the result."""
+    import manifold3d
+
+    block = manifold3d.Manifold.cube([1.0, 0.4, 0.4]) + manifold3d.Manifold.cube([0.4, 1.0, 0.4])
+    mesh = block.to_mesh()
+    m = trimesh.Trimesh(np.asarray(mesh.vert_properties)[:, :3] - 0.5, np.asarray(mesh.tri_verts), process=False)
+    m = trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(m.vertices, m.faces, 0.03), process=False)
+    m = _bumpy(m, 0.003)
+    result = clean_mesh(m, max_error=0.005, planar=PlanarSettings())
+    assert result.report["planar"]["regions"] >= 6
+    assert not result.report["polyhedron"]["accepted"]
+    assert len(result.mesh.faces) > 12 and abs(result.mesh.volume - m.volume) < 0.02 * m.volume
+
+
+def test_plane_of_the_uncovered_surface_of_a_box_and_of_none_for_a_band():
+    cube = _cube(2)
+    v, f = np.asarray(cube.vertices, dtype=np.float64), np.asarray(cube.faces, dtype=np.int64)
+    bottom = cube.face_normals[:, 1] < -0.9
+    plane = plane_of_uncovered_surface(v, f, np.where(bottom, -1, 0))
+    np.testing.assert_allclose(plane, [0.0, -1.0, 0.0, 0.5], atol=1e-9)
+    band = np.abs(cube.face_normals[:, 1]) < 0.1  # the four sides: their normals cancel
+    assert plane_of_uncovered_surface(v, f, np.where(band, -1, 0)) is None
+    assert plane_of_uncovered_surface(v, f, np.zeros(len(f), dtype=np.int64)) is None
+
+
+def test_clean_mesh_closes_a_cube_with_a_rounded_bottom():
+    """A box whose bottom bulges 0.05 down (not flat enough to be a flat side): five sides are found,
+    the bulge gives the sixth plane, and the box still ends with 12 triangles."""
+    m = _cube()
+    v = np.asarray(m.vertices, dtype=np.float64).copy()
+    low = v[:, 1] < -0.499
+    v[low, 1] -= 0.05 * (1 - 4 * np.maximum(v[low, 0] ** 2, v[low, 2] ** 2))
+    m = _bumpy(trimesh.Trimesh(v, m.faces, process=False), 0.005)
+    closed = clean_mesh(m, max_error=0.01, planar=PlanarSettings())
+    assert closed.report["planar"]["regions"] == 5
+    assert closed.report["polyhedron"]["accepted"] and closed.report["polyhedron"]["added_plane"]
+    assert len(closed.mesh.faces) == 12 and closed.mesh.is_watertight
+    bottom = float(np.asarray(closed.mesh.vertices)[:, 1].min())
+    assert -0.56 < bottom < -0.5  # between the bulge's rim and its lowest point

@@ -35,8 +35,10 @@ class PlanarSettings:
     absorb_angle_deg: float = 45.0
     absorb_distance: float = 0.02
     settle_soft_rims: bool = True  # soft-rimmed flat sides go to their inward 5% quantile (planar.settle_soft_rimmed_planes)
+    polyhedron: bool = True  # where four or more flat sides close a convex polyhedron near the mesh, it is the result
 
 
+POLYHEDRON_SAMPLES = 20000  # surface samples per direction when a polyhedron is measured against the dense mesh
 SHORT_EDGE = 1e-4  # edges of the flattened mesh shorter than this fraction of the diagonal are collapsed
 # Colour boundaries (meshfusion.mesh.colour_fit): faces whose fitted colour misses the cleaned mesh's
 # by more than COLOUR_TOL on average, where that colour spans at least COLOUR_CONTRAST (colours in
@@ -51,9 +53,10 @@ COLOUR_ROUNDS = 6
 COLOUR_MIN_EXTRA = 256
 
 
-def planar_settings(flatten: bool, max_angle_deg: float, max_move: float) -> PlanarSettings | None:
-    """The PlanarSettings of stage 3's config keys (flatten_planes, planar_angle_deg, planar_max_move)."""
-    return PlanarSettings(max_angle_deg=max_angle_deg, max_move=max_move) if flatten else None
+def planar_settings(flatten: bool, max_angle_deg: float, max_move: float, polyhedron: bool = True) -> PlanarSettings | None:
+    """The PlanarSettings of stage 3's config keys (flatten_planes, planar_angle_deg, planar_max_move,
+    polyhedron_from_planes)."""
+    return PlanarSettings(max_angle_deg=max_angle_deg, max_move=max_move, polyhedron=polyhedron) if flatten else None
 
 
 @dataclass
@@ -198,17 +201,25 @@ def _valid_final(v: np.ndarray, f: np.ndarray) -> bool:
     return True
 
 
-def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
-    """The simplified mesh of `first` with its vertices on the planar regions of `first.cleaned`
-    put onto their planes (None when there is none), and a report of what was done."""
-    import trimesh
+@dataclass
+class FlatSides:
+    """The flat sides found on a CleanResult's dense (cleaned) mesh (meshfusion.mesh.planar)."""
 
+    vertices: np.ndarray  # [V, 3] float64, the dense mesh
+    faces: np.ndarray  # [F, 3] int64
+    diag: float  # its bounding-box diagonal
+    face_region: np.ndarray  # [F] int64: the flat side of each dense face, -1 for none
+    planes: np.ndarray  # [R, 4] float64: unit outward normal n and offset d of each side (n · x = d)
+    report: dict  # regions, soft-rimmed regions, the share of the area on a flat side
+
+
+def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
+    """The flat sides of `first.cleaned`: regions, planes (soft-rimmed ones settled inward) and the
+    faces beside them that join them."""
     from meshfusion.mesh import planar as pl
 
     dense_v = np.asarray(first.cleaned.vertices, dtype=np.float64)
     dense_f = np.asarray(first.cleaned.faces, dtype=np.int64)
-    v = np.asarray(first.mesh.vertices, dtype=np.float64)
-    f = np.asarray(first.mesh.faces, dtype=np.int64)
     diag = float(np.linalg.norm(dense_v.max(axis=0) - dense_v.min(axis=0)))
     normals = pl.smoothed_normals(dense_v, dense_f)  # once, for finding and for growing the regions
     dense_region, planes = pl.find_planar_regions(
@@ -227,9 +238,69 @@ def flatten_planar_regions(first: CleanResult, settings: PlanarSettings) -> tupl
         "soft_rimmed_regions": soft_rims,
         "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
     }
+    return FlatSides(dense_v, dense_f, diag, dense_region, planes, report)
+
+
+def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: float,
+                             max_distance: float) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
+    """The convex polyhedron that the flat sides' planes close (planar.polyhedron_of_planes), with
+    the dense mesh's colours, when it stands in for the dense mesh: its mean distance to it, both
+    ways, is within `max_error` and no point of either lies farther than `max_distance` from the
+    other (fractions of the diagonal). If the planes leave it open, one plane through the surface
+    they do not cover may close it (planar.plane_of_uncovered_surface). None otherwise, and a
+    report of the measures."""
+    import trimesh
+
+    from meshfusion.mesh import planar as pl
+    from meshfusion.mesh.distance import one_sided_distances
+
+    report: dict = {"planes": int(len(sides.planes)), "accepted": False, "added_plane": False}
+    cleaned = first.cleaned
+    inside = np.asarray(cleaned.center_mass if cleaned.is_volume else sides.vertices.mean(axis=0), dtype=np.float64)
+    closed = pl.polyhedron_of_planes(sides.planes, inside, max_error * sides.diag)
+    if closed is None:
+        # One side not found (SDS rounds a box's bottom off): the surface that no flat side covers
+        # closes it, where it faces one way, with a plane through the middle of its heights.
+        missing = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
+        if missing is not None:
+            closed = pl.polyhedron_of_planes(np.vstack([sides.planes, missing]), inside, max_error * sides.diag)
+            report["added_plane"] = closed is not None
+    if closed is None:
+        return None, report | {"reason": "the planes do not close a convex polyhedron"}
+    v, f = closed
+    to_poly = one_sided_distances((sides.vertices, sides.faces), (v, f), n=POLYHEDRON_SAMPLES)
+    to_dense = one_sided_distances((v, f), (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
+    diag = max(sides.diag, 1e-30)
+    report |= {
+        "faces": int(len(f)),
+        "mean_distance_relative": float(0.5 * (to_poly.mean() + to_dense.mean()) / diag),
+        "hausdorff_relative": float(max(to_poly.max(), to_dense.max()) / diag),
+    }
+    if report["mean_distance_relative"] > max_error or report["hausdorff_relative"] > max_distance:
+        return None, report | {"reason": "too far from the mesh"}
+    if not _valid_final(v, f):
+        return None, report | {"reason": "not a valid closed manifold"}
+    colors = _vertex_colors(cleaned)
+    if colors is not None:
+        colors = _transfer_colors(sides.vertices, sides.faces, colors, v)
+    report["accepted"] = True
+    return trimesh.Trimesh(v, f, vertex_colors=colors, process=False), report
+
+
+def flatten_planar_regions(first: CleanResult, sides: FlatSides, settings: PlanarSettings) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
+    """The simplified mesh of `first` with its vertices on the flat sides of `first.cleaned`
+    put onto their planes (None when there is none), and a report of what was done."""
+    import trimesh
+
+    from meshfusion.mesh import planar as pl
+
+    v = np.asarray(first.mesh.vertices, dtype=np.float64)
+    f = np.asarray(first.mesh.faces, dtype=np.int64)
+    planes, diag = sides.planes, sides.diag
+    report = dict(sides.report)
     if len(planes) == 0:
         return None, report | {"max_move": 0.0, "max_move_relative": 0.0, "reverted_vertices": 0}
-    region = pl.regions_of_faces(dense_v, dense_f, dense_region, v, f)
+    region = pl.regions_of_faces(sides.vertices, sides.faces, sides.face_region, v, f)
     res = pl.flatten_onto_planes(v, f, region, planes, settings.max_move * diag)
     report |= {
         "max_move": res.max_move,
@@ -260,12 +331,26 @@ def clean_mesh(
     planar: when given, the flat sides of the cleaned mesh are found (meshfusion.mesh.planar),
         the simplified mesh's vertices on them are put onto their planes, and that flattened mesh
         is simplified again with the same bound. The second bound holds against the flattened
-        mesh; report["planar"] gives how far flattening moved vertices.
+        mesh; report["planar"] gives how far flattening moved vertices. Before that, where four
+        or more flat sides close a convex polyhedron whose mean distance to the cleaned mesh is
+        within max_error (and none farther than twice planar.max_move), that polyhedron is the
+        result instead (a box comes out with 12 triangles); report["polyhedron"] says why or why not.
     """
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
         return fit_colours(first, max_faces)
-    flat, planar_report = flatten_planar_regions(first, planar)
+    sides = find_flat_sides(first, planar)
+    if planar.polyhedron and len(sides.planes) >= 4:
+        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, sides, max_error, 2 * planar.max_move)
+        if poly is not None:
+            report = first.report | {
+                "planar": sides.report,
+                "faces_before_polyhedron": first.report["faces_out"],
+                "faces_out": int(len(poly.faces)),
+                "vertices_out": int(len(poly.vertices)),
+            }
+            return fit_colours(CleanResult(mesh=poly, report=report, cleaned=first.cleaned), max_faces)
+    flat, planar_report = flatten_planar_regions(first, sides, planar)
     first.report["planar"] = planar_report
     if flat is None:
         return fit_colours(first, max_faces)

@@ -473,3 +473,73 @@ def flatten_onto_planes(
     if not ok:
         return PlanarResult(vertices.copy(), face_region, planes, 0.0, 0, True)
     return PlanarResult(moved, face_region, planes, float(np.linalg.norm(moved - vertices, axis=1).max()), reverted, False)
+
+
+def polyhedron_of_planes(planes: np.ndarray, inside: np.ndarray, merge: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The convex polyhedron ∩ {x : n_i · x ≤ d_i} of planes [R, 4] (outward unit normals n_i), as a
+    closed triangle mesh (vertices [V, 3], faces [F, 3], outward), or None when it is unbounded, has
+    no volume, or ``inside`` [3] is not strictly inside every plane.
+
+    Its corners are the points where three planes meet that lie inside all the others. Corners
+    closer than ``merge`` are merged into their mean, where several planes nearly meet at one
+    point, so that no sliver faces are left there. Boundedness: with a large box added to the
+    planes, no corner may lie on the box."""
+    import itertools
+
+    import trimesh
+
+    n, d = planes[:, :3], planes[:, 3]
+    if len(planes) < 4 or np.any(n @ inside >= d):
+        return None
+    far = 10.0 * (float(np.abs(d - n @ inside).max()) + float(np.abs(inside).max()) + 1.0)
+    box = np.concatenate([np.eye(3), -np.eye(3)])
+    normals = np.concatenate([n, box])
+    offsets = np.concatenate([d, far + box @ inside])
+    corners = []
+    for ijk in itertools.combinations(range(len(normals)), 3):
+        a = normals[list(ijk)]
+        if abs(np.linalg.det(a)) < 1e-9:
+            continue
+        x = np.linalg.solve(a, offsets[list(ijk)])
+        if np.all(normals @ x <= offsets + 1e-9 * far):
+            corners.append(x)
+    if len(corners) < 4:
+        return None
+    corners = np.asarray(corners)
+    if np.any(np.abs(corners - inside).max(axis=1) > 0.5 * far):
+        return None  # a corner on the box: the planes leave the polyhedron open in some direction
+    merged: list[list[np.ndarray]] = []
+    for x in corners:
+        for group in merged:
+            if np.linalg.norm(x - np.mean(group, axis=0)) < merge:
+                group.append(x)
+                break
+        else:
+            merged.append([x])
+    points = np.asarray([np.mean(group, axis=0) for group in merged])
+    if len(points) < 4:
+        return None
+    hull = trimesh.convex.convex_hull(points)
+    if not hull.is_volume:
+        return None
+    return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)
+
+
+def plane_of_uncovered_surface(vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray,
+                               min_alignment: float = 0.5) -> np.ndarray | None:
+    """A plane [4] (unit normal n, offset d) for the faces [F, 3] that no flat side covers
+    (face_region [F] is −1), when they face one way: n is their area-weighted mean normal, and the
+    length of that mean must be at least ``min_alignment`` of their area (a band all round, as
+    on a cylinder, has a mean near zero). d is the median of n · x over their vertices, so the
+    plane cuts through the middle of a rounded-off side. None when too little faces one way."""
+    uncovered = np.flatnonzero(face_region < 0)
+    if len(uncovered) == 0:
+        return None
+    tri = vertices[faces[uncovered]]  # [U, 3, 3]
+    weighted = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [U, 3] normal · area
+    area = float(np.linalg.norm(weighted, axis=1).sum())
+    total = weighted.sum(axis=0)
+    if area <= 0 or np.linalg.norm(total) < min_alignment * area:
+        return None
+    n = total / np.linalg.norm(total)
+    return np.array([*n, float(np.median(vertices[np.unique(faces[uncovered])] @ n))])
