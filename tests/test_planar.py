@@ -239,6 +239,9 @@ def test_clean_mesh_closes_a_bumpy_cube_into_twelve_triangles():
     assert _distance_to_cube_sides(np.asarray(closed.mesh.vertices)).max() < 0.01
     assert closed.report["polyhedron"]["mean_distance_relative"] < 0.005
     np.testing.assert_array_equal(np.asarray(closed.mesh.visual.vertex_colors)[:, :3], np.tile([200, 30, 30], (8, 1)))
+    assert closed.report["hausdorff_vs_cleaned_relative"] == closed.report["polyhedron"]["hausdorff_relative"]
+    budget = clean_mesh(m, max_error=0.005, max_faces=10, planar=PlanarSettings())  # 12 faces are over the budget
+    assert not budget.report["polyhedron"]["accepted"] and len(budget.mesh.faces) <= 10
 
 
 def test_clean_mesh_keeps_a_concave_block_whose_planes_close_too_far_from_it():

@@ -342,12 +342,18 @@ def clean_mesh(
     sides = find_flat_sides(first, planar)
     if planar.polyhedron and len(sides.planes) >= 4:
         poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, sides, max_error, 2 * planar.max_move)
+        if poly is not None and max_faces is not None and len(poly.faces) > max_faces:
+            first.report["polyhedron"] |= {"accepted": False, "reason": f"more faces than max_faces ({max_faces})"}
+            poly = None
         if poly is not None:
+            haus = first.report["polyhedron"]["hausdorff_relative"]
             report = first.report | {
                 "planar": sides.report,
                 "faces_before_polyhedron": first.report["faces_out"],
                 "faces_out": int(len(poly.faces)),
                 "vertices_out": int(len(poly.vertices)),
+                "hausdorff_vs_cleaned": haus * sides.diag,  # the polyhedron's, not the first simplification's
+                "hausdorff_vs_cleaned_relative": haus,
             }
             return fit_colours(CleanResult(mesh=poly, report=report, cleaned=first.cleaned), max_faces)
     flat, planar_report = flatten_planar_regions(first, sides, planar)
