@@ -49,6 +49,16 @@ def test_yaw_alignment_only_where_the_prompt_leaves_yaw_open():
     assert metrics.align_yaw(turned, gt, ToyPrompt("sphere", "red"))[1] == 0.0
 
 
+def test_yaw_alignment_finds_an_angle_between_the_coarse_steps():
+    gt = ground_truth_mesh(ToyPrompt("cube", "red"))
+    turned = metrics.turned_about_y(gt, 22.5)  # halfway between two 5° steps of the first search
+    aligned, angle = metrics.align_yaw(turned, gt, ToyPrompt("cube", "red"))
+    assert abs(angle - 67.5) <= 0.7
+    assert metrics.normal_consistency(aligned, gt) > 0.99
+    coarse, _ = metrics.align_yaw(turned, gt, ToyPrompt("cube", "red"), refine=0)
+    assert metrics.normal_consistency(coarse, gt) < metrics.normal_consistency(aligned, gt) - 0.02
+
+
 @pytest.mark.parametrize("shape,genus", [("torus", 1), ("pyramid", 0)])
 def test_the_ground_truth_scores_perfectly_against_itself(shape, genus):
     prompt = ToyPrompt(shape, "green")

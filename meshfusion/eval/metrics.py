@@ -79,16 +79,26 @@ def turned_about_y(mesh, degrees: float):
     return out
 
 
-def align_yaw(mesh, gt, prompt: ToyPrompt, steps: int = 18, n: int = 4000) -> tuple[object, float]:
-    """(mesh turned to fit gt best, the angle in degrees); the mesh itself and 0 where yaw is fixed."""
+def align_yaw(mesh, gt, prompt: ToyPrompt, steps: int = 18, refine: int = 8, n: int = 4000) -> tuple[object, float]:
+    """(mesh turned to fit gt best, the angle in degrees); the mesh itself and 0 where yaw is fixed.
+
+    The Chamfer distance is searched over ``steps`` angles across the shape's yaw period, then
+    over ``refine`` finer steps each side of the best one (5° and then 0.625° for a cube): a box
+    left 2.5° off its best yaw loses about 0.04 of normal consistency, only to the search."""
     from meshfusion.mesh.distance import chamfer_l1
 
     period = YAW_PERIOD.get(prompt.shape)
     if period is None or prompt.mark:
         return mesh, 0.0
-    angles = [period * i / steps for i in range(steps)]
+    coarse = period / steps
+    angles = [coarse * i for i in range(steps)]
     scores = [chamfer_l1(turned_about_y(mesh, a), gt, n=n) for a in angles]
-    best = angles[int(np.argmin(scores))]
+    best, best_score = angles[int(np.argmin(scores))], float(min(scores))
+    for k in range(-refine, refine + 1):
+        a = (best + k * coarse / refine) % period if k else None
+        if a is not None:
+            score = chamfer_l1(turned_about_y(mesh, a), gt, n=n)
+            best, best_score = (a, score) if score < best_score else (best, best_score)
     return (turned_about_y(mesh, best) if best else mesh), best
 
 
