@@ -272,16 +272,46 @@ def test_plane_of_the_uncovered_surface_of_a_box_and_of_none_for_a_band():
 
 
 def test_clean_mesh_closes_a_cube_with_a_rounded_bottom():
-    """A box whose bottom bulges 0.05 down (not flat enough to be a flat side): five sides are found,
-    the bulge gives the sixth plane, and the box still ends with 12 triangles."""
+    """A box whose bottom bulges 0.1 down (not flat enough to be a flat side, even by the
+    polyhedron's looser bound): five sides are found, the bulge gives the sixth plane, and the box
+    still ends with 12 triangles."""
     m = _cube()
     v = np.asarray(m.vertices, dtype=np.float64).copy()
     low = v[:, 1] < -0.499
-    v[low, 1] -= 0.05 * (1 - 4 * np.maximum(v[low, 0] ** 2, v[low, 2] ** 2))
+    v[low, 1] -= 0.1 * (1 - 4 * np.maximum(v[low, 0] ** 2, v[low, 2] ** 2))
     m = _bumpy(trimesh.Trimesh(v, m.faces, process=False), 0.005)
     closed = clean_mesh(m, max_error=0.01, planar=PlanarSettings())
     assert closed.report["planar"]["regions"] == 5
     assert closed.report["polyhedron"]["accepted"] and closed.report["polyhedron"]["added_plane"]
     assert len(closed.mesh.faces) == 12 and closed.mesh.is_watertight
     bottom = float(np.asarray(closed.mesh.vertices)[:, 1].min())
-    assert -0.56 < bottom < -0.5  # between the bulge's rim and its lowest point
+    assert -0.6 < bottom < -0.5  # between the bulge's rim and its lowest point
+
+
+def test_clean_mesh_closes_a_pyramid_whose_sides_bow_out_with_the_looser_bound():
+    """The toy pyramid with its four sides bowed up to 0.025 outward (1.8% of its diagonal, as SDS
+    leaves them): too curved for flattening's bound (1.2%), inside the polyhedron's (2.5%); it
+    ends as the 6-triangle pyramid."""
+    apex, base = np.array([0.0, 0.4, 0.0]), [(-0.4, -0.4), (0.4, -0.4), (0.4, 0.4), (-0.4, 0.4)]
+    corners = np.array([[x, -0.4, z] for x, z in base] + [apex])
+    pyramid = trimesh.convex.convex_hull(corners)
+    v, f = trimesh.remesh.subdivide_to_size(pyramid.vertices, pyramid.faces, 0.04)
+    m = trimesh.Trimesh(v, f, process=True)
+    v = np.asarray(m.vertices, dtype=np.float64).copy()
+    side = v[:, 1] > -0.399
+    for sx, sz in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        n = np.array([sx * 0.8, 0.4, sz * 0.8]) / np.linalg.norm([sx * 0.8, 0.4, sz * 0.8])
+        on = side & (np.abs(v @ n - n @ apex) < 1e-6)
+        # a bump that is 0 on the side's edges: the product of the distances to its three edges
+        u = v[on] @ np.array([sz, 0.0, -sx]) if sx else v[on] @ np.array([1.0, 0.0, 0.0])
+        h = (v[on, 1] + 0.4) / 0.8  # 0 at the base, 1 at the apex
+        half = 0.4 * (1 - h)
+        bump = np.clip((half - np.abs(u)) / 0.4, 0, None) * h * (1 - h) * 4
+        v[on] += 0.05 * bump[:, None] * n
+    m = trimesh.Trimesh(v, m.faces, process=False)
+    strict = clean_mesh(m, max_error=0.01, planar=PlanarSettings(polyhedron_max_deviation=0.012))
+    loose = clean_mesh(m, max_error=0.01, planar=PlanarSettings())
+    assert strict.report["planar"]["regions"] < 5 and not strict.report.get("polyhedron", {}).get("accepted")
+    assert loose.report["polyhedron"]["accepted"] and loose.report["polyhedron"]["planes"] == 5
+    assert len(loose.mesh.faces) == 6 and loose.mesh.is_watertight
+    assert np.linalg.norm(np.asarray(loose.mesh.vertices) - apex, axis=1).min() < 0.03

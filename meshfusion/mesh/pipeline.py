@@ -8,6 +8,7 @@ breaks any of this counts as too aggressive (the search backs off).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -36,6 +37,10 @@ class PlanarSettings:
     absorb_distance: float = 0.02
     settle_soft_rims: bool = True  # soft-rimmed flat sides go to their inward 5% quantile (planar.settle_soft_rimmed_planes)
     polyhedron: bool = True  # where four or more flat sides close a convex polyhedron near the mesh, it is the result
+    # The polyhedron's own search for flat sides lets them bow out twice as far (2.5% of the
+    # diagonal): what it gives is kept only within the error bound of the mesh, and a pyramid's
+    # sides, which SDS leaves a little convex, pass it (4 of 7 default pyramids, against 2).
+    polyhedron_max_deviation: float = 0.025
 
 
 POLYHEDRON_SAMPLES = 20000  # surface samples per direction when a polyhedron is measured against the dense mesh
@@ -332,30 +337,33 @@ def clean_mesh(
         the simplified mesh's vertices on them are put onto their planes, and that flattened mesh
         is simplified again with the same bound. The second bound holds against the flattened
         mesh; report["planar"] gives how far flattening moved vertices. Before that, where four
-        or more flat sides close a convex polyhedron whose mean distance to the cleaned mesh is
-        within max_error (and none farther than twice planar.max_move), that polyhedron is the
-        result instead (a box comes out with 12 triangles); report["polyhedron"] says why or why not.
+        or more flat sides (found again with planar.polyhedron_max_deviation as their bowing
+        bound) close a convex polyhedron whose mean distance to the cleaned mesh is within
+        max_error (and none farther than twice planar.max_move), that polyhedron is the result
+        instead (a box comes out with 12 triangles); report["polyhedron"] says why or why not.
     """
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
         return fit_colours(first, max_faces)
-    sides = find_flat_sides(first, planar)
-    if planar.polyhedron and len(sides.planes) >= 4:
-        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, sides, max_error, 2 * planar.max_move)
+    poly_settings = dataclasses.replace(planar, max_deviation=planar.polyhedron_max_deviation)
+    poly_sides = find_flat_sides(first, poly_settings) if planar.polyhedron else None
+    if poly_sides is not None and len(poly_sides.planes) >= 4:
+        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max_error, 2 * planar.max_move)
         if poly is not None and max_faces is not None and len(poly.faces) > max_faces:
             first.report["polyhedron"] |= {"accepted": False, "reason": f"more faces than max_faces ({max_faces})"}
             poly = None
         if poly is not None:
             haus = first.report["polyhedron"]["hausdorff_relative"]
             report = first.report | {
-                "planar": sides.report,
+                "planar": poly_sides.report,
                 "faces_before_polyhedron": first.report["faces_out"],
                 "faces_out": int(len(poly.faces)),
                 "vertices_out": int(len(poly.vertices)),
-                "hausdorff_vs_cleaned": haus * sides.diag,  # the polyhedron's, not the first simplification's
+                "hausdorff_vs_cleaned": haus * poly_sides.diag,  # the polyhedron's, not the first simplification's
                 "hausdorff_vs_cleaned_relative": haus,
             }
             return fit_colours(CleanResult(mesh=poly, report=report, cleaned=first.cleaned), max_faces)
+    sides = poly_sides if poly_sides is not None and poly_settings == planar else find_flat_sides(first, planar)
     flat, planar_report = flatten_planar_regions(first, sides, planar)
     first.report["planar"] = planar_report
     if flat is None:
