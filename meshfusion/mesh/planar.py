@@ -11,6 +11,10 @@ each plane into a few triangles and the creases between planes become sharp. Cur
 (spheres, tori, a cylinder's side) are left alone: a patch of them whose normals stay within the
 angle is either small or far from flat. The idea is that of Blender's planar decimation and of
 variational shape approximation (Cohen-Steiner et al. 2004), in a simple greedy form.
+
+Where the flat sides close a convex polyhedron (a box, a pyramid), ``polyhedron_of_planes`` builds
+it from their planes alone, with sharp edges and corners; meshfusion.mesh.pipeline keeps it only
+when it lies within the error bound of the mesh.
 """
 
 from __future__ import annotations
