@@ -199,8 +199,9 @@ class Stage3Config:
     to the mesh is within max_error, and no point farther than twice planar_max_move, that
     polyhedron is the result: a box's geometry ends with 12 triangles, its edges and corners sharp,
     where flattening left SDS's rounded edges and corners with 82–240 faces; one more plane through
-    the surface no flat side covers may close it (a rounded-off bottom). Needs flatten_planes
-    (docs/stage3_flatten.md)."""
+    the surface no flat side covers may close it (a rounded-off bottom). Its mean distance keeps
+    max_error, but single points may differ by up to twice planar_max_move: a small knob on a box
+    is lost (turn this off for such meshes). Needs flatten_planes (docs/stage3_flatten.md)."""
 
 
 @dataclass

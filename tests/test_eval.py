@@ -53,7 +53,7 @@ def test_yaw_alignment_finds_an_angle_between_the_coarse_steps():
     gt = ground_truth_mesh(ToyPrompt("cube", "red"))
     turned = metrics.turned_about_y(gt, 22.5)  # halfway between two 5° steps of the first search
     aligned, angle = metrics.align_yaw(turned, gt, ToyPrompt("cube", "red"))
-    assert abs(angle - 67.5) <= 0.7
+    assert abs(angle - 67.5) <= 0.35  # within half a fine step (0.625°) of the true angle
     assert metrics.normal_consistency(aligned, gt) > 0.99
     coarse, _ = metrics.align_yaw(turned, gt, ToyPrompt("cube", "red"), refine=0)
     assert metrics.normal_consistency(coarse, gt) < metrics.normal_consistency(aligned, gt) - 0.02

@@ -191,6 +191,7 @@ def test_clean_mesh_leaves_a_sphere_as_it_was():
     plain = clean_mesh(m, max_error=0.005)
     flat = clean_mesh(m, max_error=0.005, planar=PlanarSettings())
     assert flat.report["planar"]["regions"] == 0
+    assert flat.report["polyhedron"] == {"planes": 0, "accepted": False, "reason": "fewer than four flat sides"}
     np.testing.assert_array_equal(flat.mesh.faces, plain.mesh.faces)
     np.testing.assert_allclose(flat.mesh.vertices, plain.mesh.vertices)
 
@@ -311,7 +312,7 @@ def test_clean_mesh_closes_a_pyramid_whose_sides_bow_out_with_the_looser_bound()
     m = trimesh.Trimesh(v, m.faces, process=False)
     strict = clean_mesh(m, max_error=0.01, planar=PlanarSettings(polyhedron_max_deviation=0.012))
     loose = clean_mesh(m, max_error=0.01, planar=PlanarSettings())
-    assert strict.report["planar"]["regions"] < 5 and not strict.report.get("polyhedron", {}).get("accepted")
+    assert strict.report["planar"]["regions"] < 5 and not strict.report["polyhedron"]["accepted"]
     assert loose.report["polyhedron"]["accepted"] and loose.report["polyhedron"]["planes"] == 5
     assert len(loose.mesh.faces) == 6 and loose.mesh.is_watertight
     assert np.linalg.norm(np.asarray(loose.mesh.vertices) - apex, axis=1).min() < 0.03

@@ -93,10 +93,11 @@ def align_yaw(mesh, gt, prompt: ToyPrompt, steps: int = 18, refine: int = 8, n: 
     coarse = period / steps
     angles = [coarse * i for i in range(steps)]
     scores = [chamfer_l1(turned_about_y(mesh, a), gt, n=n) for a in angles]
-    best, best_score = angles[int(np.argmin(scores))], float(min(scores))
+    centre = angles[int(np.argmin(scores))]
+    best, best_score = centre, float(min(scores))
     for k in range(-refine, refine + 1):
-        a = (best + k * coarse / refine) % period if k else None
-        if a is not None:
+        if k:
+            a = (centre + k * coarse / refine) % period
             score = chamfer_l1(turned_about_y(mesh, a), gt, n=n)
             best, best_score = (a, score) if score < best_score else (best, best_score)
     return (turned_about_y(mesh, best) if best else mesh), best

@@ -67,6 +67,7 @@ def _capacity(run_dir: Path, record: dict, stages: dict, mesh) -> dict:
         bool(s3.get("flatten_planes", d.flatten_planes)),
         float(s3.get("planar_angle_deg", d.planar_angle_deg)),
         float(s3.get("planar_max_move", d.planar_max_move)),
+        bool(s3.get("polyhedron_from_planes", d.polyhedron_from_planes)),
     )
     try:
         out["faces_needed"] = int(len(clean_mesh(source, max_error=max_error, planar=planar).mesh.faces))

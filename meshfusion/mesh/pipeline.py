@@ -58,7 +58,7 @@ COLOUR_ROUNDS = 6
 COLOUR_MIN_EXTRA = 256
 
 
-def planar_settings(flatten: bool, max_angle_deg: float, max_move: float, polyhedron: bool = True) -> PlanarSettings | None:
+def planar_settings(flatten: bool, max_angle_deg: float, max_move: float, polyhedron: bool) -> PlanarSettings | None:
     """The PlanarSettings of stage 3's config keys (flatten_planes, planar_angle_deg, planar_max_move,
     polyhedron_from_planes)."""
     return PlanarSettings(max_angle_deg=max_angle_deg, max_move=max_move, polyhedron=polyhedron) if flatten else None
@@ -249,9 +249,11 @@ def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
 def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: float,
                              max_distance: float) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
     """The convex polyhedron that the flat sides' planes close (planar.polyhedron_of_planes), with
-    the dense mesh's colours, when it stands in for the dense mesh: its mean distance to it, both
-    ways, is within `max_error` and no point of either lies farther than `max_distance` from the
-    other (fractions of the diagonal). If the planes leave it open, one plane through the surface
+    the dense mesh's colours, when it stands in for the dense mesh: the average of its two one-sided
+    mean distances to it is within `max_error`, and no point of either lies farther than
+    `max_distance` from the other (fractions of the diagonal). So single points may differ by far
+    more than `max_error`: a rounded corner filled in, a bump cut off, or a small feature of a box
+    (a knob under `max_distance`) lost. If the planes leave it open, one plane through the surface
     they do not cover may close it (planar.plane_of_uncovered_surface). None otherwise, and a
     report of the measures."""
     import trimesh
@@ -341,13 +343,20 @@ def clean_mesh(
         bound) close a convex polyhedron whose mean distance to the cleaned mesh is within
         max_error (and none farther than twice planar.max_move), that polyhedron is the result
         instead (a box comes out with 12 triangles); report["polyhedron"] says why or why not.
+        Like flattening, it does not keep the Hausdorff bound against the cleaned mesh: single
+        points may differ by up to twice planar.max_move (a rounded corner filled in, a small
+        knob on a box lost); report["hausdorff_vs_cleaned"] is then the polyhedron's.
     """
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
         return fit_colours(first, max_faces)
     poly_settings = dataclasses.replace(planar, max_deviation=planar.polyhedron_max_deviation)
     poly_sides = find_flat_sides(first, poly_settings) if planar.polyhedron else None
-    if poly_sides is not None and len(poly_sides.planes) >= 4:
+    if poly_sides is None:
+        first.report["polyhedron"] = {"accepted": False, "reason": "turned off"}
+    elif len(poly_sides.planes) < 4:
+        first.report["polyhedron"] = {"planes": int(len(poly_sides.planes)), "accepted": False, "reason": "fewer than four flat sides"}
+    else:
         poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max_error, 2 * planar.max_move)
         if poly is not None and max_faces is not None and len(poly.faces) > max_faces:
             first.report["polyhedron"] |= {"accepted": False, "reason": f"more faces than max_faces ({max_faces})"}
