@@ -95,11 +95,9 @@ def align_yaw(mesh, gt, prompt: ToyPrompt, steps: int = 18, refine: int = 8, n: 
     scores = [chamfer_l1(turned_about_y(mesh, a), gt, n=n) for a in angles]
     centre = angles[int(np.argmin(scores))]
     best, best_score = centre, float(min(scores))
-    for k in range(-refine, refine + 1):
-        if k:
-            a = (centre + k * coarse / refine) % period
-            score = chamfer_l1(turned_about_y(mesh, a), gt, n=n)
-            best, best_score = (a, score) if score < best_score else (best, best_score)
+    for a in [(centre + k * coarse / refine) % period for k in range(-refine, refine + 1) if k]:
+        score = chamfer_l1(turned_about_y(mesh, a), gt, n=n)
+        best, best_score = (a, score) if score < best_score else (best, best_score)
     return (turned_about_y(mesh, best) if best else mesh), best
 
 

@@ -246,22 +246,25 @@ def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
     return FlatSides(dense_v, dense_f, diag, dense_region, planes, report)
 
 
-def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: float,
-                             max_distance: float) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
+def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: float, max_distance: float,
+                             max_faces: int | None) -> tuple["trimesh.Trimesh | None", dict]:  # noqa: F821
     """The convex polyhedron that the flat sides' planes close (planar.polyhedron_of_planes), with
     the dense mesh's colours, when it stands in for the dense mesh: the average of its two one-sided
     mean distances to it is within `max_error`, and no point of either lies farther than
     `max_distance` from the other (fractions of the diagonal). So single points may differ by far
     more than `max_error`: a rounded corner filled in, a bump cut off, or a small feature of a box
-    (a knob under `max_distance`) lost. If the planes leave it open, one plane through the surface
-    they do not cover may close it (planar.plane_of_uncovered_surface). None otherwise, and a
-    report of the measures."""
+    (a knob under `max_distance`) lost. It needs four or more flat sides and no more faces than
+    `max_faces`. If the planes leave it open, one plane through the surface they do not cover may
+    close it (planar.plane_of_uncovered_surface). None otherwise, and a report of the measures."""
     import trimesh
 
     from meshfusion.mesh import planar as pl
     from meshfusion.mesh.distance import one_sided_distances
 
-    report: dict = {"planes": int(len(sides.planes)), "accepted": False, "added_plane": False}
+    report: dict = {"planes": int(len(sides.planes)), "accepted": False}
+    if len(sides.planes) < 4:
+        return None, report | {"reason": "fewer than four flat sides"}
+    report["added_plane"] = False
     cleaned = first.cleaned
     inside = np.asarray(cleaned.center_mass if cleaned.is_volume else sides.vertices.mean(axis=0), dtype=np.float64)
     closed = pl.polyhedron_of_planes(sides.planes, inside, max_error * sides.diag)
@@ -287,6 +290,8 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
         return None, report | {"reason": "too far from the mesh"}
     if not _valid_final(v, f):
         return None, report | {"reason": "not a valid closed manifold"}
+    if max_faces is not None and len(f) > max_faces:
+        return None, report | {"reason": f"more faces than max_faces ({max_faces})"}
     colors = _vertex_colors(cleaned)
     if colors is not None:
         colors = _transfer_colors(sides.vertices, sides.faces, colors, v)
@@ -354,13 +359,8 @@ def clean_mesh(
     poly_sides = find_flat_sides(first, poly_settings) if planar.polyhedron else None
     if poly_sides is None:
         first.report["polyhedron"] = {"accepted": False, "reason": "turned off"}
-    elif len(poly_sides.planes) < 4:
-        first.report["polyhedron"] = {"planes": int(len(poly_sides.planes)), "accepted": False, "reason": "fewer than four flat sides"}
     else:
-        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max_error, 2 * planar.max_move)
-        if poly is not None and max_faces is not None and len(poly.faces) > max_faces:
-            first.report["polyhedron"] |= {"accepted": False, "reason": f"more faces than max_faces ({max_faces})"}
-            poly = None
+        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max_error, 2 * planar.max_move, max_faces)
         if poly is not None:
             haus = first.report["polyhedron"]["hausdorff_relative"]
             report = first.report | {
