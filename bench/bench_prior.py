@@ -171,6 +171,66 @@ def silhouette_bias(model, n=48, steps=20, guidances=(7.5, 20.0)):
     return {"silhouette_bias_rows": out, "note": "top > 0: the sample reaches higher than the object; bottom > 0: lower"}
 
 
+def camera_sensitivity(model, n=32, turn_deg=45.0, ts=(950, 800, 600)):
+    """How far the prior follows the camera: the change of its clean-image estimate x̂0 when the camera
+    turns by ``turn_deg`` of azimuth, as a share of how much true renders change (at each t in ``ts``).
+
+    x_t is the same noised true render for both cameras, so only the camera features differ (no view
+    word). "samples": the same share for DDIM samples (20 steps, guidance 7.5) from the same noise. At high t the image says little about the pose, so a prior that follows the camera
+    should move x̂0 by a good share of the truth's change; one that ignores it scores near 0. The
+    control is the same measure for the shape token (cube → sphere at one camera)."""
+    import numpy as np
+
+    from meshfusion.cameras import Cameras
+    from meshfusion.priors.toy_model import camera_features, make_scheduler, prompt_tokens
+
+    ac = make_scheduler().alphas_cumprod.float()
+    g = torch.Generator().manual_seed(0)
+    dist, el = torch.full((n,), 2.3), torch.full((n,), 15.0)
+
+    def renders(objs, cams):  # light from each camera, mid-grey background: only the pose differs
+        az, e = torch.deg2rad(cams.azimuth_deg), torch.deg2rad(cams.elevation_deg)
+        light = torch.stack([e.cos() * az.sin(), e.sin(), e.cos() * az.cos()], dim=1).numpy().astype(np.float32)
+        im = _renderer().render(objs, cams, light, np.full(len(objs), 0.6))
+        return torch.from_numpy(np.ascontiguousarray(im[..., :3].transpose(0, 3, 1, 2))) * 2 - 1
+
+    def x0_hat(x_t, t, a, tokens, cams):
+        with torch.no_grad():
+            eps = model(x_t, torch.full((len(x_t),), t), tokens, camera_features(cams.azimuth_deg, cams.elevation_deg, cams.distance))
+        return (x_t - (1 - a).sqrt() * eps) / a.sqrt()
+
+    def share(x0_a, x0_b, truth_a, truth_b):
+        return round(float((x0_b - x0_a).flatten(1).norm(dim=1).mean() / (truth_b - truth_a).flatten(1).norm(dim=1).mean()), 3)
+
+    out = {}
+    for prompt in (ToyPrompt("cube", "white", "red"), ToyPrompt("cube", "blue"), ToyPrompt("pyramid", "orange"), ToyPrompt("torus", "green")):
+        az = torch.rand(n, generator=g) * 360
+        cam_a, cam_b = Cameras(az, el, dist), Cameras((az + turn_deg) % 360, el, dist)
+        objs = [(prompt.shape, prompt.colour, prompt.mark)] * n
+        truth_a, truth_b = renders(objs, cam_a), renders(objs, cam_b)
+        tokens = prompt_tokens([prompt] * n)
+        row = {}
+        for t in ts:
+            a = ac[t]
+            x_t = a.sqrt() * truth_a + (1 - a).sqrt() * torch.randn(truth_a.shape, generator=g)
+            row[f"t{t}"] = share(x0_hat(x_t, t, a, tokens, cam_a), x0_hat(x_t, t, a, tokens, cam_b), truth_a, truth_b)
+        # the samples themselves: DDIM from the same noise for both cameras
+        s_a, s_b = (ddim_sample(model, [prompt] * n, c, guidance=7.5, steps=20, generator=torch.Generator().manual_seed(1)) * 2 - 1
+                    for c in (cam_a, cam_b))
+        row["samples"] = share(s_a, s_b, truth_a, truth_b)
+        out[prompt.caption()] = row
+    cams = Cameras(torch.rand(n, generator=g) * 360, el, dist)
+    cube, sphere = renders([("cube", "blue", None)] * n, cams), renders([("sphere", "blue", None)] * n, cams)
+    control = {}
+    for t in ts:
+        a = ac[t]
+        x_t = a.sqrt() * cube + (1 - a).sqrt() * torch.randn(cube.shape, generator=g)
+        control[f"t{t}"] = share(x0_hat(x_t, t, a, prompt_tokens([ToyPrompt("cube", "blue")] * n), cams),
+                                 x0_hat(x_t, t, a, prompt_tokens([ToyPrompt("sphere", "blue")] * n), cams), cube, sphere)
+    return {"camera_sensitivity": {f"{turn_deg:g} degree turn": out, "control: cube -> sphere token": control,
+                                   "note": "change of x0-hat as a share of the true renders' change; 0 = the camera is ignored"}}
+
+
 def _silhouette_rows(images):
     """(top row, bottom row, height) of each image's silhouette [B] each; empty silhouettes have height 0."""
     border = torch.cat([images[:, :, 0], images[:, :, -1], images[:, :, :, 0], images[:, :, :, -1]], dim=2)
@@ -215,6 +275,7 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--update-card", action="store_true")
     ap.add_argument("--sds-only", action="store_true", help="only time the SDS call (a few seconds)")
+    ap.add_argument("--camera-only", action="store_true", help="only measure how far the prior follows the camera (seconds)")
     ap.add_argument("--plain-only", action="store_true", help="training prompts without marks only (a quick check mid-training)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -222,6 +283,9 @@ def main():
         print(json.dumps({"threads": args.threads, **sds_speeds(args.weights)}, indent=2))
         return
     model = load_toy_model(args.weights)
+    if args.camera_only:
+        print(json.dumps(camera_sensitivity(model), indent=2))
+        return
     evaluator = load_evaluator(args.evaluator)
     t0 = time.time()
     res = {
@@ -231,6 +295,7 @@ def main():
         "view_word": view_word_effect(model, evaluator, guidance=args.guidance),
         **evaluator_on_ground_truth(evaluator),
         **silhouette_bias(model),
+        **camera_sensitivity(model),
         **sds_speeds(args.weights),
         "evaluator": {"weights": str(args.evaluator or "the shipped evaluator.safetensors"),
                       "kind": "regions" if evaluator.uses_regions else "camera" if evaluator.uses_camera else "plain"},

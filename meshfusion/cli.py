@@ -358,12 +358,15 @@ def cmd_prior_train(args: argparse.Namespace) -> int:
     train_prior = _lazy("meshfusion.priors.training", "train_prior", "prior training")
     if args.init is not None and not Path(args.init).is_file():
         raise UserError(f"--init {args.init}: no such weights file")
+    if not 1 <= args.harmonics <= 8:
+        raise UserError(f"--harmonics must be between 1 and 8, got {args.harmonics}")
     if args.marked_share is not None and not 0.0 <= args.marked_share <= 1.0:
         raise UserError(f"--marked-share must be between 0 and 1, got {args.marked_share}")
     if args.threads < 1:
         raise UserError(f"--threads must be at least 1, got {args.threads}")
     train_prior(out_dir=out, minutes=args.minutes, seed=args.seed, device=args.device, threads=args.threads,
-                init=args.init, marked_share=args.marked_share, ray_map=args.ray_map)
+                init=args.init, marked_share=args.marked_share, ray_map=args.ray_map,
+                loss_weighting=args.loss_weighting, harmonics=args.harmonics)
     return EXIT_OK
 
 
@@ -491,6 +494,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="share of training images showing a marked cube or sphere (default: the first recipe's 1/6)")
     train.add_argument("--ray-map", action="store_true",
                        help="give the network each pixel's camera ray as extra input channels (a new run, or a fine-tune of --init)")
+    train.add_argument("--loss-weighting", choices=("eps", "v"), default="eps",
+                       help="eps: the plain noise-prediction loss; v: weighted by 1/alpha_bar (capped), as v-prediction weighs"
+                            " the clean image, so that the high-noise steps, where only the prompt and camera say what is there, count")
+    train.add_argument("--harmonics", type=int, default=1, metavar="K",
+                       help="also give the network sin/cos of 2..K times the camera azimuth (default 1: sin/cos of the azimuth only)")
     train.set_defaults(func=cmd_prior_train)
     sample = prior_sub.add_parser("sample", help="sample a grid of images for a prompt")
     sample.add_argument("prompt", metavar="PROMPT")

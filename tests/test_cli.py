@@ -398,7 +398,8 @@ def test_prior_commands_call_the_integrators_functions(in_process, tmp_path, mon
     code, _, err = in_process("prior", "train", "--out", "p", "--minutes", "1.5", "--seed", "3")
     assert code == 0, err
     assert calls["train"] == {"out_dir": Path("p"), "minutes": 1.5, "seed": 3, "device": "cpu", "threads": 1, "init": None,
-                              "marked_share": None, "ray_map": False}
+                              "marked_share": None, "ray_map": False, "loss_weighting": "eps",
+                              "harmonics": 1}
     code, _, err = in_process("prior", "train", "--out", "p", "--threads", "2")
     assert code == 0, err
     assert calls["train"]["threads"] == 2
@@ -412,6 +413,16 @@ def test_prior_commands_call_the_integrators_functions(in_process, tmp_path, mon
     assert_one_line_error(code, err, "no such weights file")
     code, _, err = in_process("prior", "train", "--out", "q", "--marked-share", "1.5")
     assert_one_line_error(code, err, "between 0 and 1")
+    code, _, err = in_process("prior", "train", "--out", "q", "--loss-weighting", "v")
+    assert code == 0, err
+    assert calls["train"]["loss_weighting"] == "v"
+    code, _, err = in_process("prior", "train", "--out", "q", "--loss-weighting", "snr")
+    assert_one_line_error(code, err, "invalid choice")
+    code, _, err = in_process("prior", "train", "--out", "q", "--harmonics", "4")
+    assert code == 0, err
+    assert calls["train"]["harmonics"] == 4
+    code, _, err = in_process("prior", "train", "--out", "q", "--harmonics", "0")
+    assert_one_line_error(code, err, "--harmonics must be between 1 and 8")
     code, _, err = in_process("prior", "sample", "a red cube", "-n", "4", "-o", "g.png", "--guidance", "5")
     assert code == 0, err
     assert calls["sample"] == {"prompt": "a red cube", "n": 4, "out_path": Path("g.png"), "seed": 0,

@@ -188,3 +188,71 @@ def test_sds_points_towards_the_prompts_object():
         total += perturbed.grad
     cos = torch.nn.functional.cosine_similarity((-total).flatten(1), (clean - perturbed.detach()).flatten(1), dim=1)
     assert cos.mean() > 0.1
+
+
+def test_loss_weights_plain_and_v_weighted():
+    """eps: all ones. v: 1/ᾱ_t (so the clean-image error counts as v-prediction's loss does), capped at
+    V_WEIGHT_MAX where ᾱ → 0, normalised to mean 1, so the learning rate means the same."""
+    from meshfusion.priors.toy_model import make_scheduler
+    from meshfusion.priors.training import V_WEIGHT_MAX, loss_weights
+
+    ac = make_scheduler().alphas_cumprod.float()
+    assert torch.equal(loss_weights(ac, "eps"), torch.ones(1000))
+    w = loss_weights(ac, "v")
+    assert w.shape == (1000,) and abs(float(w.mean()) - 1.0) < 1e-5
+    assert (w[1:] >= w[:-1] - 1e-6).all()  # more weight as the noise grows
+    torch.testing.assert_close(w[:500] / w[0], ac[0] / ac[:500])  # 1/ᾱ below the cap
+    assert float(w[-1] / w[0]) == pytest.approx(V_WEIGHT_MAX * float(ac[0]), rel=1e-5)  # the cap
+    assert int((w == w.max()).sum()) > 100  # the steps where ᾱ < 1/V_WEIGHT_MAX share it
+    with pytest.raises(ValueError, match="choose one of eps, v"):
+        loss_weights(ac, "snr")
+
+
+def test_a_v_weighted_training_step_runs_and_its_card_says_so(tmp_path):
+    """One step of `meshfusion prior train --loss-weighting v` (a budget of a few milliseconds): the
+    weights load as a prior and the card records the weighting and the command that repeats it."""
+    import json
+
+    from meshfusion.priors.training import train_prior
+
+    weights = train_prior(tmp_path / "run", minutes=0.0001, loss_weighting="v")
+    card = json.loads(weights.with_suffix(".json").read_text())
+    assert card["loss_weighting"] == "v" and "--loss-weighting v" in card["command"] and card["steps"] >= 1
+    model = load_toy_model(weights)
+    x = torch.zeros(1, 3, 32, 32)
+    assert torch.isfinite(model(x, torch.tensor([500]), prompt_tokens([ToyPrompt("cube", "red")]), torch.zeros(1, 6))).all()
+
+
+def test_camera_harmonics_known_values_and_a_dropped_camera():
+    from meshfusion.priors.toy_model import camera_features, camera_harmonics
+
+    cam = camera_features(torch.tensor([90.0, 0.0]), torch.tensor([15.0, 15.0]), torch.tensor([2.3, 2.3]))
+    cam[1] = 0.0  # the second camera dropped (classifier-free guidance)
+    h = camera_harmonics(cam, 4)  # sin 2φ, sin 3φ, sin 4φ, cos 2φ, cos 3φ, cos 4φ
+    torch.testing.assert_close(h[0], torch.tensor([0.0, -1.0, 0.0, -1.0, 0.0, 1.0]), atol=1e-6, rtol=0)
+    assert torch.equal(h[1], torch.zeros(6))
+
+
+def test_harmonics_copy_predicts_the_same_and_round_trips(tmp_path, random_weights):
+    from meshfusion.priors.toy_model import camera_features, with_harmonics
+
+    model = load_toy_model(random_weights)
+    torch.manual_seed(1)
+    with torch.no_grad():  # a random prior's camera weights are not zero, so the new ones would show
+        model.unet.class_embedding.linear_1.weight.mul_(3.0)
+    wide = with_harmonics(model, 4)
+    x, t = torch.randn(2, 3, 32, 32), torch.tensor([100, 900])
+    tokens = prompt_tokens([ToyPrompt("cube", "red", "white"), ToyPrompt("torus")])
+    cam = camera_features(torch.tensor([30.0, 200.0]), torch.tensor([10.0, 60.0]), torch.tensor([2.2, 2.5]))
+    with torch.no_grad():
+        torch.testing.assert_close(wide(x, t, tokens, cam), model(x, t, tokens, cam), atol=1e-5, rtol=1e-4)
+        wide.unet.class_embedding.linear_1.weight[:, -6:] = 1.0  # once trained, the harmonics change the prediction
+        assert (wide(x, t, tokens, cam) - model(x, t, tokens, cam)).abs().max() > 1e-3
+    path = tmp_path / "wide.safetensors"
+    export_weights(wide, path, {"test": True})
+    loaded = load_toy_model(path)
+    assert loaded.harmonics == 4
+    with torch.no_grad():
+        torch.testing.assert_close(loaded(x, t, tokens, cam), wide(x, t, tokens, cam))
+    with pytest.raises(ValueError, match="already has camera harmonics"):
+        with_harmonics(wide, 3)

@@ -121,6 +121,17 @@ def camera_ray_map(camera: torch.Tensor, size: int) -> torch.Tensor:
     return (dirs.permute(0, 3, 1, 2) * present).to(camera.device)
 
 
+def camera_harmonics(camera: torch.Tensor, harmonics: int) -> torch.Tensor:
+    """Higher azimuth harmonics of camera features [B, 6]: sin/cos(k·azimuth) for k = 2…harmonics,
+    [B, 2 (harmonics − 1)], zero for a dropped camera. A cube or pyramid looks the same every 90° of
+    azimuth and a torus every 180°, so how they look is a function of cos 4φ or cos 2φ, which the
+    class embedding's small MLP would have to build from sin φ and cos φ."""
+    az = torch.atan2(camera[:, 0], camera[:, 1])  # [B]
+    k = torch.arange(2, harmonics + 1, device=camera.device, dtype=camera.dtype)  # [K − 1]
+    phase = az[:, None] * k[None, :]
+    return torch.cat([phase.sin(), phase.cos()], dim=1) * camera[:, 5:6]
+
+
 class ToyDiffusionModel(nn.Module):
     """Text encoder + UNet: predicts the noise ε̂(x_t, t, text, camera).
 
@@ -131,15 +142,21 @@ class ToyDiffusionModel(nn.Module):
     and shape, not only the cross-attention at the lowest resolution. ``ray_map`` also gives the
     UNet each pixel's world-space ray direction as 3 more input channels (``camera_ray_map``), so
     that where the camera looks is known per pixel, not only as one global vector.
+    ``harmonics`` > 1 adds sin/cos of 2…harmonics times the azimuth to the camera features
+    (``camera_harmonics``), after the text in the time embedding's input.
     """
 
-    def __init__(self, unet_config: dict | None = None, patch: int = PATCH, text_in_time_embedding: bool = True, ray_map: bool = False):
+    def __init__(self, unet_config: dict | None = None, patch: int = PATCH, text_in_time_embedding: bool = True, ray_map: bool = False,
+                 harmonics: int = 1):
         super().__init__()
         from diffusers import UNet2DConditionModel
 
         self.unet_config = dict(UNET_CONFIG if unet_config is None else unet_config)
         if ray_map:
             self.unet_config["in_channels"] = 6 * patch * patch
+        if harmonics > 1 and unet_config is None:
+            self.unet_config["projection_class_embeddings_input_dim"] += 2 * (harmonics - 1)
+        self.harmonics = harmonics
         self.patch = patch
         self.text_in_time_embedding = text_in_time_embedding
         self.ray_map = ray_map
@@ -149,12 +166,14 @@ class ToyDiffusionModel(nn.Module):
     def architecture(self) -> dict:
         """What a weights file records so that it loads into the same network."""
         arch = {"unet_config": self.unet_config, "patch": self.patch, "text_in_time_embedding": self.text_in_time_embedding}
-        return arch | ({"ray_map": True} if self.ray_map else {})
+        return arch | ({"ray_map": True} if self.ray_map else {}) | ({"harmonics": self.harmonics} if self.harmonics > 1 else {})
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor, tokens: torch.Tensor, camera: torch.Tensor) -> torch.Tensor:
         """x_t [B, 3, H, W] in model space ([-1, 1] images noised), t [B] int, tokens [B, 4], camera [B, 6] → ε̂ [B, 3, H, W]."""
         text = self.text_encoder(tokens)  # [B, 4, D]
         labels = torch.cat([camera, text.flatten(1)], dim=1) if self.text_in_time_embedding else camera
+        if self.harmonics > 1:
+            labels = torch.cat([labels, camera_harmonics(camera, self.harmonics)], dim=1)
         if self.ray_map:
             x_t = torch.cat([x_t, camera_ray_map(camera, x_t.shape[-1]).to(x_t.dtype)], dim=1)  # [B, 6, H, W]
         x = F.pixel_unshuffle(x_t, self.patch) if self.patch > 1 else x_t
@@ -167,7 +186,25 @@ def model_from_architecture(meta: dict) -> ToyDiffusionModel:
     if "patch" not in meta:
         return ToyDiffusionModel(dict(meta.get("unet_config", LEGACY_UNET_CONFIG)), patch=1, text_in_time_embedding=False)
     return ToyDiffusionModel(dict(meta["unet_config"]), patch=int(meta["patch"]), text_in_time_embedding=bool(meta["text_in_time_embedding"]),
-                             ray_map=bool(meta.get("ray_map", False)))
+                             ray_map=bool(meta.get("ray_map", False)), harmonics=int(meta.get("harmonics", 1)))
+
+
+def with_harmonics(model: ToyDiffusionModel, harmonics: int) -> ToyDiffusionModel:
+    """A copy of a prior with camera harmonics up to ``harmonics`` that predicts exactly what it does:
+    the class embedding's weights for the new features start at zero."""
+    if model.harmonics == harmonics:
+        return model
+    if model.harmonics != 1:
+        raise ValueError(f"the prior already has camera harmonics up to {model.harmonics}")
+    config = dict(model.unet_config)
+    config["projection_class_embeddings_input_dim"] += 2 * (harmonics - 1)
+    new = ToyDiffusionModel(config, patch=model.patch, text_in_time_embedding=model.text_in_time_embedding, ray_map=model.ray_map,
+                            harmonics=harmonics)
+    state = model.state_dict()
+    w = state["unet.class_embedding.linear_1.weight"]  # [D, inputs]
+    state["unet.class_embedding.linear_1.weight"] = torch.cat([w, w.new_zeros(w.shape[0], 2 * (harmonics - 1))], dim=1)
+    new.load_state_dict(state)
+    return new
 
 
 def with_ray_map(model: ToyDiffusionModel) -> ToyDiffusionModel:

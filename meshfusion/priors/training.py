@@ -38,6 +38,7 @@ from meshfusion.priors.toy_model import (
     make_scheduler,
     model_from_architecture,
     prompt_tokens,
+    with_harmonics,
     with_ray_map,
 )
 
@@ -50,6 +51,24 @@ CAMERA_DROPOUT = 0.10
 CHECKPOINT_EVERY = 200
 SAMPLE_EVERY = 1000
 LOG_EVERY = 50
+V_WEIGHT_MAX = 10.0
+LOSS_WEIGHTINGS = ("eps", "v")
+
+
+def loss_weights(alphas_cumprod: torch.Tensor, weighting: str) -> torch.Tensor:
+    """Per-timestep weights [T] of the ε-prediction loss, with mean 1 over the schedule.
+
+    "eps": uniform (the plain ε-loss). "v": 1 / ᾱ_t, capped at V_WEIGHT_MAX: in terms of the clean
+    image the ε-loss is ᾱ/(1 − ᾱ) ‖x0 − x̂0‖², which vanishes at high t, where x_t is nearly pure
+    noise and only the prompt and the camera say what the image holds; the weighted loss is
+    1/(1 − ᾱ) ‖x0 − x̂0‖² there, as v-prediction's loss is (Salimans & Ho 2022), capped where ᾱ → 0.
+    """
+    if weighting == "eps":
+        return torch.ones_like(alphas_cumprod)
+    if weighting == "v":
+        w = (1.0 / alphas_cumprod).clamp(max=V_WEIGHT_MAX)
+        return w / w.mean()
+    raise ValueError(f"unknown loss weighting {weighting!r}; choose one of {', '.join(LOSS_WEIGHTINGS)}")
 
 
 def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, step: int) -> None:
@@ -76,6 +95,8 @@ def train_prior(
     init: Path | None = None,
     marked_share: float | None = None,
     ray_map: bool = False,
+    loss_weighting: str = "eps",
+    harmonics: int = 1,
 ) -> Path:
     """Train (or continue training) the toy prior in ``out_dir`` for a total of ``minutes`` of wall time.
 
@@ -85,6 +106,8 @@ def train_prior(
     that show a marked cube or sphere (default: 1/6, as the first recipe draws them). ``ray_map``:
     give the network per-pixel camera rays (``ToyDiffusionModel``); with ``init``, the new input
     weights start at zero, so training starts from exactly the initial prior's predictions.
+    ``loss_weighting``: "eps" or "v" (``loss_weights``). ``harmonics``: camera azimuth harmonics up
+    to this order (``ToyDiffusionModel``); with ``init``, their weights start at zero.
     """
     from meshfusion.priors.sampling import cameras_for_prompts, ddim_sample, save_grid
     from meshfusion.toyworld.dataset import TrainingBatches
@@ -107,13 +130,14 @@ def train_prior(
         from meshfusion.priors.toy import load_toy_model
 
         model = load_toy_model(Path(init))  # a clear error when the file is missing or corrupt
-        model = (with_ray_map(model) if ray_map else model).train().requires_grad_(True).to(device)
+        model = with_harmonics(with_ray_map(model) if ray_map else model, harmonics).train().requires_grad_(True).to(device)
         init_meta = json.loads(Path(init).with_suffix(".json").read_text()) if Path(init).with_suffix(".json").is_file() else {}
     else:
-        model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel(ray_map=ray_map)).to(device)
+        model = (model_from_architecture(found[2]) if found is not None else ToyDiffusionModel(ray_map=ray_map, harmonics=harmonics)).to(device)
     ema = copy.deepcopy(model).requires_grad_(False)
     opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=0.0)
     alphas_cumprod = make_scheduler().alphas_cumprod.to(device)  # [1000]
+    t_weights = loss_weights(alphas_cumprod, loss_weighting)  # [1000]
     data = TrainingBatches(renderer, seed=seed + 1, marked_share=marked_share)
     gen = torch.Generator().manual_seed(seed + 2)
     step, elapsed = 0, 0.0
@@ -170,7 +194,11 @@ def train_prior(
         x_t = a.sqrt() * x + (1 - a).sqrt() * noise
         for g in opt.param_groups:
             g["lr"] = LR * min(1.0, (step + 1) / WARMUP_STEPS)
-        loss = torch.nn.functional.mse_loss(model(x_t, t, tokens.to(device), cam.to(device)), noise.to(device))
+        eps_hat = model(x_t, t, tokens.to(device), cam.to(device))
+        if loss_weighting == "eps":
+            loss = torch.nn.functional.mse_loss(eps_hat, noise.to(device))
+        else:
+            loss = (t_weights[t.to(device)] * (eps_hat - noise.to(device)).square().mean(dim=(1, 2, 3))).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -207,7 +235,11 @@ def train_prior(
         "command": f"meshfusion prior train --out {out_dir} --minutes {minutes} --seed {seed}"
         + (f" --init {init}" if init is not None else "")
         + (f" --marked-share {marked_share}" if marked_share is not None else "")
-        + (" --ray-map" if ray_map else ""),
+        + (" --ray-map" if ray_map else "")
+        + (f" --loss-weighting {loss_weighting}" if loss_weighting != "eps" else "")
+        + (f" --harmonics {harmonics}" if harmonics > 1 else ""),
+        "harmonics": model.harmonics,
+        "loss_weighting": loss_weighting,
         "marked_share": marked_share if marked_share is not None else 1 / 6,
         "steps": step,
         "wall_time_min": round(elapsed / 60, 2),
