@@ -1,6 +1,7 @@
 """Benchmark of the embedded toy prior: sample accuracy judged by the evaluator, the view word's effect, SDS speed.
 
     python bench/bench_prior.py [--samples 16] [--weights PATH] [--update-card]
+    python bench/bench_prior.py --camera-only [--weights PATH]   (how far the prior follows the camera, seconds)
 
 Targets (issue 4): shape and colour right ≥ 95% over 16 samples per training prompt, ≥ 80% on the
 held-out combinations; the view word visibly changes the sample; one SDS call at batch 1 with CFG
