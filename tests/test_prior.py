@@ -210,14 +210,19 @@ def test_loss_weights_plain_and_v_weighted():
 
 def test_a_v_weighted_training_step_runs_and_its_card_says_so(tmp_path):
     """One step of `meshfusion prior train --loss-weighting v` (a budget of a few milliseconds): the
-    weights load as a prior and the card records the weighting and the command that repeats it."""
+    weights load as a prior and the card records the weighting and the command that repeats it, threads included."""
     import json
 
     from meshfusion.priors.training import train_prior
 
-    weights = train_prior(tmp_path / "run", minutes=0.0001, loss_weighting="v")
+    before = torch.get_num_threads()
+    try:
+        weights = train_prior(tmp_path / "run", minutes=0.0001, loss_weighting="v", threads=2)
+    finally:
+        torch.set_num_threads(before)  # train_prior sets the process's thread count
     card = json.loads(weights.with_suffix(".json").read_text())
     assert card["loss_weighting"] == "v" and "--loss-weighting v" in card["command"] and card["steps"] >= 1
+    assert card["command"].endswith(" --threads 2") and card["threads"] == 2  # the speed, so the steps, depends on it
     model = load_toy_model(weights)
     x = torch.zeros(1, 3, 32, 32)
     assert torch.isfinite(model(x, torch.tensor([500]), prompt_tokens([ToyPrompt("cube", "red")]), torch.zeros(1, 6))).all()

@@ -237,7 +237,8 @@ def train_prior(
         + (f" --marked-share {marked_share}" if marked_share is not None else "")
         + (" --ray-map" if ray_map else "")
         + (f" --loss-weighting {loss_weighting}" if loss_weighting != "eps" else "")
-        + (f" --harmonics {harmonics}" if harmonics > 1 else ""),
+        + (f" --harmonics {harmonics}" if harmonics > 1 else "")
+        + (f" --threads {threads}" if threads != 1 else ""),
         "harmonics": model.harmonics,
         "loss_weighting": loss_weighting,
         "marked_share": marked_share if marked_share is not None else 1 / 6,
