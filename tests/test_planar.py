@@ -5,7 +5,7 @@ import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
 from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes,
-                                    plane_of_uncovered_surface, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
+                                    plane_of_uncovered_surface, planes_opposite_unpaired_sides, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
                                     smoothed_normals, solidity)
 
 
@@ -283,10 +283,45 @@ def test_clean_mesh_closes_a_cube_with_a_rounded_bottom():
     m = _bumpy(trimesh.Trimesh(v, m.faces, process=False), 0.005)
     closed = clean_mesh(m, max_error=0.01, planar=PlanarSettings())
     assert closed.report["planar"]["regions"] == 5
-    assert closed.report["polyhedron"]["accepted"] and closed.report["polyhedron"]["added_plane"]
+    assert closed.report["polyhedron"]["accepted"] and closed.report["polyhedron"]["added_planes"] == 1
     assert len(closed.mesh.faces) == 12 and closed.mesh.is_watertight
     bottom = float(np.asarray(closed.mesh.vertices)[:, 1].min())
     assert -0.6 < bottom < -0.5  # between the bulge's rim and its lowest point
+
+
+def test_planes_opposite_a_box_s_unpaired_sides():
+    """A cube with its bottom and its front uncovered: one plane through all the uncovered faces
+    tilts between them; the planes opposite the top and the back are the missing sides. The
+    sides that have their opposite (left, right) give none, and neither does a too small patch."""
+    cube = _cube(2)
+    v, f, n = np.asarray(cube.vertices, dtype=np.float64), np.asarray(cube.faces, dtype=np.int64), cube.face_normals
+    axis = np.argmax(np.abs(n), axis=1) * 2 + (n[np.arange(len(n)), np.argmax(np.abs(n), axis=1)] < 0)  # 0 +x, 1 -x, 2 +y ...
+    found = np.array([[1, 0, 0, 0.5], [-1, 0, 0, 0.5], [0, 1, 0, 0.5], [0, 0, -1, 0.5]], dtype=float)
+    region = np.select([axis == 0, axis == 1, axis == 2, axis == 5], [0, 1, 2, 3], -1)
+    tilted = plane_of_uncovered_surface(v, f, region)
+    np.testing.assert_allclose(tilted[:3], [0.0, -np.sqrt(0.5), np.sqrt(0.5)], atol=1e-9)
+    planes = planes_opposite_unpaired_sides(v, f, region, found)
+    np.testing.assert_allclose(planes, [[0, -1, 0, 0.5], [0, 0, 1, 0.5]], atol=1e-9)
+    only_a_corner = np.where((region < 0) & (v[f].mean(axis=1)[:, 0] > 0.3), -1, np.maximum(region, 0))
+    assert planes_opposite_unpaired_sides(v, f, only_a_corner, found).shape == (0, 4)
+
+
+def test_clean_mesh_closes_a_cube_rounded_at_the_bottom_and_the_front():
+    """Two sides bulge out 0.1 (SDS rounds a marked cube's bottom and the front under its mark):
+    four flat sides are found, and the planes opposite two of them close the box in 12 triangles."""
+    m = _cube()
+    v = np.asarray(m.vertices, dtype=np.float64).copy()
+    for axis, sign in ((1, -1), (2, 1)):
+        side = sign * v[:, axis] > 0.499
+        others = [a for a in range(3) if a != axis]
+        v[side, axis] += sign * 0.1 * (1 - 4 * np.maximum(v[side, others[0]] ** 2, v[side, others[1]] ** 2))
+    m = _bumpy(trimesh.Trimesh(v, m.faces, process=False), 0.005)
+    closed = clean_mesh(m, max_error=0.01, planar=PlanarSettings())
+    assert closed.report["polyhedron"]["planes"] == 4
+    assert closed.report["polyhedron"]["accepted"] and closed.report["polyhedron"]["added_planes"] == 2
+    assert len(closed.mesh.faces) == 12 and closed.mesh.is_watertight
+    lo, hi = np.asarray(closed.mesh.vertices).min(axis=0), np.asarray(closed.mesh.vertices).max(axis=0)
+    assert -0.6 < lo[1] < -0.5 and 0.5 < hi[2] < 0.6  # between each bulge's rim and its farthest point
 
 
 def test_clean_mesh_closes_a_pyramid_whose_sides_bow_out_with_the_looser_bound():

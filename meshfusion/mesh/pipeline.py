@@ -254,8 +254,10 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     `max_distance` from the other (fractions of the diagonal). So single points may differ by far
     more than `max_error`: a rounded corner filled in, a bump cut off, or a small feature of a box
     (a knob under `max_distance`) lost. It needs four or more flat sides and no more faces than
-    `max_faces`. If the planes leave it open, one plane through the surface they do not cover may
-    close it (planar.plane_of_uncovered_surface). None otherwise, and a report of the measures."""
+    `max_faces`. If the planes leave it open, planes through the surface they do not cover may
+    close it: one through all of it (planar.plane_of_uncovered_surface) or one opposite each flat
+    side without an opposite (planar.planes_opposite_unpaired_sides), whichever is nearer to the
+    mesh; report["added_planes"] counts them. None otherwise, and a report of the measures."""
     import trimesh
 
     from meshfusion.mesh import planar as pl
@@ -264,29 +266,37 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     report: dict = {"planes": int(len(sides.planes)), "accepted": False}
     if len(sides.planes) < 4:
         return None, report | {"reason": "fewer than four flat sides"}
-    report["added_plane"] = False
+    report["added_planes"] = 0
     cleaned = first.cleaned
     inside = np.asarray(cleaned.center_mass if cleaned.is_volume else sides.vertices.mean(axis=0), dtype=np.float64)
-    closed = pl.polyhedron_of_planes(sides.planes, inside, max_error * sides.diag)
-    if closed is None:
-        # One side not found (SDS rounds a box's bottom off): the surface that no flat side covers
-        # closes it, where it faces one way, with a plane through the middle of its heights.
-        missing = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
-        if missing is not None:
-            closed = pl.polyhedron_of_planes(np.vstack([sides.planes, missing]), inside, max_error * sides.diag)
-            report["added_plane"] = closed is not None
-    if closed is None:
-        return None, report | {"reason": "the planes do not close a convex polyhedron"}
-    v, f = closed
-    to_poly = one_sided_distances((sides.vertices, sides.faces), (v, f), n=POLYHEDRON_SAMPLES)
-    to_dense = one_sided_distances((v, f), (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
     diag = max(sides.diag, 1e-30)
-    report |= {
-        "faces": int(len(f)),
-        "mean_distance_relative": float(0.5 * (to_poly.mean() + to_dense.mean()) / diag),
-        "hausdorff_relative": float(max(to_poly.max(), to_dense.max()) / diag),
-    }
-    if report["mean_distance_relative"] > max_error or report["hausdorff_relative"] > max_distance:
+
+    def measured(planes: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], float, float] | None:
+        closed = pl.polyhedron_of_planes(planes, inside, max_error * sides.diag)
+        if closed is None:
+            return None
+        to_poly = one_sided_distances((sides.vertices, sides.faces), closed, n=POLYHEDRON_SAMPLES)
+        to_dense = one_sided_distances(closed, (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
+        return closed, float(0.5 * (to_poly.mean() + to_dense.mean()) / diag), float(max(to_poly.max(), to_dense.max()) / diag)
+
+    best = measured(sides.planes)
+    if best is None:
+        # Sides not found (SDS rounds a box's bottom off, and the front under a painted mark):
+        # planes through the surface that no flat side covers may close it. Either one plane
+        # through all of it, where it faces one way, or one opposite each flat side that has no
+        # opposite; of those that close a polyhedron, the nearest to the mesh.
+        one = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
+        opposite = pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, sides.planes)
+        for extra in ([] if one is None else [one[None]]) + ([opposite] if len(opposite) else []):
+            trial = measured(np.vstack([sides.planes, extra]))
+            if trial is not None and (best is None or trial[1] < best[1]):
+                best = trial
+                report["added_planes"] = int(len(extra))
+    if best is None:
+        return None, report | {"reason": "the planes do not close a convex polyhedron"}
+    (v, f), mean_distance, hausdorff = best
+    report |= {"faces": int(len(f)), "mean_distance_relative": mean_distance, "hausdorff_relative": hausdorff}
+    if mean_distance > max_error or hausdorff > max_distance:
         return None, report | {"reason": "too far from the mesh"}
     if not _valid_final(v, f):
         return None, report | {"reason": "not a valid closed manifold"}

@@ -529,6 +529,22 @@ def polyhedron_of_planes(planes: np.ndarray, inside: np.ndarray, merge: float) -
     return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)
 
 
+def _plane_of_faces(vertices: np.ndarray, faces: np.ndarray, chosen: np.ndarray, min_alignment: float) -> np.ndarray | None:
+    """A plane [4] (unit normal n, offset d) through the faces `faces[chosen]`: n is their
+    area-weighted mean normal, whose length must be at least ``min_alignment`` of their area, and d
+    is the median of n · x over their vertices. None when they do not face one way."""
+    if len(chosen) == 0:
+        return None
+    tri = vertices[faces[chosen]]  # [U, 3, 3]
+    weighted = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [U, 3] normal · area
+    area = float(np.linalg.norm(weighted, axis=1).sum())
+    total = weighted.sum(axis=0)
+    if area <= 0 or np.linalg.norm(total) < min_alignment * area:
+        return None
+    n = total / np.linalg.norm(total)
+    return np.array([*n, float(np.median(vertices[np.unique(faces[chosen])] @ n))])
+
+
 def plane_of_uncovered_surface(vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray,
                                min_alignment: float = 0.5) -> np.ndarray | None:
     """A plane [4] (unit normal n, offset d) for the faces [F, 3] that no flat side covers
@@ -536,14 +552,34 @@ def plane_of_uncovered_surface(vertices: np.ndarray, faces: np.ndarray, face_reg
     length of that mean must be at least ``min_alignment`` of their area (a band all round, as
     on a cylinder, has a mean near zero). d is the median of n · x over their vertices, so the
     plane cuts through the middle of a rounded-off side. None when too little faces one way."""
-    uncovered = np.flatnonzero(face_region < 0)
-    if len(uncovered) == 0:
-        return None
-    tri = vertices[faces[uncovered]]  # [U, 3, 3]
-    weighted = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [U, 3] normal · area
-    area = float(np.linalg.norm(weighted, axis=1).sum())
-    total = weighted.sum(axis=0)
-    if area <= 0 or np.linalg.norm(total) < min_alignment * area:
-        return None
-    n = total / np.linalg.norm(total)
-    return np.array([*n, float(np.median(vertices[np.unique(faces[uncovered])] @ n))])
+    return _plane_of_faces(vertices, faces, np.flatnonzero(face_region < 0), min_alignment)
+
+
+def planes_opposite_unpaired_sides(vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray,
+                                   min_area_fraction: float = 0.05, max_angle_deg: float = 45.0,
+                                   paired_angle_deg: float = 20.0) -> np.ndarray:
+    """Planes [K, 4] for the sides a box is missing opposite the flat sides it has: for each plane
+    of `planes` [R, 4] with no other plane facing within ``paired_angle_deg`` of its opposite, the
+    faces [F, 3] that no flat side covers (face_region [F] is −1) and that face within
+    ``max_angle_deg`` of that opposite give a plane (as plane_of_uncovered_surface does) when they
+    hold at least ``min_area_fraction`` of the surface. SDS rounds off two sides of a box at once
+    (its bottom, and the front under a painted mark), where one plane through all the uncovered
+    surface would tilt between them. K may be 0."""
+    n = planes[:, :3]
+    tri = vertices[faces]  # [F, 3, 3]
+    weighted = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [F, 3]
+    area = np.linalg.norm(weighted, axis=1)  # [F]
+    unit = weighted / np.maximum(area, 1e-30)[:, None]
+    uncovered = face_region < 0
+    paired_cos = np.cos(np.radians(paired_angle_deg))
+    found = []
+    for i in range(len(planes)):
+        if np.any(n @ -n[i] >= paired_cos):
+            continue
+        facing = np.flatnonzero(uncovered & (unit @ -n[i] >= np.cos(np.radians(max_angle_deg))))
+        if area[facing].sum() < min_area_fraction * area.sum():
+            continue
+        plane = _plane_of_faces(vertices, faces, facing, 0.5)
+        if plane is not None:
+            found.append(plane)
+    return np.asarray(found, dtype=np.float64).reshape(-1, 4)
