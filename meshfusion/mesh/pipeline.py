@@ -255,9 +255,9 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     more than `max_error`: a rounded corner filled in, a bump cut off, or a small feature of a box
     (a knob under `max_distance`) lost. It needs four or more flat sides and no more faces than
     `max_faces`. If the planes leave it open, planes through the surface they do not cover may
-    close it: one through all of it (planar.plane_of_uncovered_surface) or one opposite each flat
-    side without an opposite (planar.planes_opposite_unpaired_sides), whichever is nearer to the
-    mesh; report["added_planes"] counts them. None otherwise, and a report of the measures."""
+    close it: one through all of it (planar.plane_of_uncovered_surface), else one opposite each
+    flat side without an opposite (planar.planes_opposite_unpaired_sides); report["added_planes"]
+    counts them. None otherwise, and a report of the measures."""
     import trimesh
 
     from meshfusion.mesh import planar as pl
@@ -279,24 +279,32 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
         to_dense = one_sided_distances(closed, (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
         return closed, float(0.5 * (to_poly.mean() + to_dense.mean()) / diag), float(max(to_poly.max(), to_dense.max()) / diag)
 
+    def near_enough(trial) -> bool:
+        return trial[1] <= max_error and trial[2] <= max_distance
+
     best = measured(sides.planes)
     if best is None:
         # Sides not found (SDS rounds a box's bottom off, and the front under a painted mark):
-        # planes through the surface that no flat side covers may close it. Either one plane
-        # through all of it, where it faces one way, or one opposite each flat side that has no
-        # opposite; of those that close a polyhedron, the nearest to the mesh.
+        # planes through the surface that no flat side covers may close it. First one plane
+        # through all of it, where it faces one way; if that does not close a polyhedron near
+        # enough to the mesh, one opposite each flat side that has no opposite. (Where both
+        # close one, the single plane sits higher in a bulging bottom, nearer the true side.)
         one = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
         opposite = pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, sides.planes)
         for extra in ([] if one is None else [one[None]]) + ([opposite] if len(opposite) else []):
             trial = measured(np.vstack([sides.planes, extra]))
-            if trial is not None and (best is None or trial[1] < best[1]):
+            if trial is None:
+                continue
+            if best is None or near_enough(trial) or trial[1] < best[1]:  # the nearest, for the report
                 best = trial
                 report["added_planes"] = int(len(extra))
+            if near_enough(trial):
+                break
     if best is None:
         return None, report | {"reason": "the planes do not close a convex polyhedron"}
     (v, f), mean_distance, hausdorff = best
     report |= {"faces": int(len(f)), "mean_distance_relative": mean_distance, "hausdorff_relative": hausdorff}
-    if mean_distance > max_error or hausdorff > max_distance:
+    if not near_enough(best):
         return None, report | {"reason": "too far from the mesh"}
     if not _valid_final(v, f):
         return None, report | {"reason": "not a valid closed manifold"}
