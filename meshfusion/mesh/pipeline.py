@@ -289,15 +289,18 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
         # through all of it, where it faces one way; if that does not close a polyhedron near
         # enough to the mesh, one opposite each flat side that has no opposite. (Where both
         # close one, the single plane sits higher in a bulging bottom, nearer the true side.)
-        one = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
-        opposite = pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, sides.planes)
-        for extra in ([] if one is None else [one[None]]) + ([opposite] if len(opposite) else []):
-            trial = measured(np.vstack([sides.planes, extra]))
+        def candidates():
+            one = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
+            if one is not None:
+                yield one[None]
+            yield pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, sides.planes)
+
+        for extra in candidates():
+            trial = measured(np.vstack([sides.planes, extra])) if len(extra) else None
             if trial is None:
                 continue
-            if best is None or near_enough(trial) or trial[1] < best[1]:  # the nearest, for the report
-                best = trial
-                report["added_planes"] = int(len(extra))
+            if near_enough(trial) or best is None or trial[1] < best[1]:  # else the nearest, for the report
+                best, report["added_planes"] = trial, int(len(extra))
             if near_enough(trial):
                 break
     if best is None:

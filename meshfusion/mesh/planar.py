@@ -566,10 +566,7 @@ def planes_opposite_unpaired_sides(vertices: np.ndarray, faces: np.ndarray, face
     (its bottom, and the front under a painted mark), where one plane through all the uncovered
     surface would tilt between them. K may be 0."""
     n = planes[:, :3]
-    tri = vertices[faces]  # [F, 3, 3]
-    weighted = 0.5 * np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [F, 3]
-    area = np.linalg.norm(weighted, axis=1)  # [F]
-    unit = weighted / np.maximum(area, 1e-30)[:, None]
+    unit, area = _normals_areas(vertices, faces)  # [F, 3], [F]
     uncovered = face_region < 0
     paired_cos = np.cos(np.radians(paired_angle_deg))
     found = []
