@@ -210,7 +210,7 @@ class CoarseNeRFStage:
             "occupied_fraction": float(self.field.occupancy.float().mean()),
             "samples_skipped_mean": float(np.mean(self.skipped)) if self.skipped else 0.0,
             "level": coarse.level,
-            "level_rule": "silhouette: the density level whose marching-cubes silhouette best matches the rendered alpha masks",
+            "level_rule": "silhouette: the lowest density level whose marching-cubes silhouettes match the rendered alpha masks within 1% IoU of the best level",
             "cavity_vertices_filled": cavity_vertices,
             "tunnel_vertices_closed": tunnel_vertices,
             "faces": int(len(mesh.faces)),

@@ -348,6 +348,35 @@ def test_silhouette_level_falls_back_when_nothing_is_opaque():
     assert extraction_level(field, 64) == extraction_level(field, 64, rule="step")
 
 
+def test_a_few_very_dense_vertices_do_not_raise_the_silhouette_level():
+    """SDS can leave a few vertices thousands of times denser than the surface. The level is the
+    silhouette's, not lifted to 0.1 % of that span (which meshed only the dense core: a pyramid of
+    genus 34 in the twenty-ninth session's coverage)."""
+    field = VoxelField(VoxelFieldConfig(resolution=33, blob_density=0.0))
+    field.set_density_(sphere_density(0.4, sigma_max=40.0, softness=0.02))
+    r_plain = float(np.linalg.norm(extract_mesh(field, n_samples=64).vertices, axis=1).mean())
+    with torch.no_grad():
+        field.density[0, 0, 16, 16, 16] += 12.0  # σ about e^12 · 40 ≈ 6.5 million at the centre
+    field.update_occupancy()
+    assert field.density_grid().max().item() > 1e6
+    level = extraction_level(field, 64)
+    assert level == pytest.approx(silhouette_level(field, 64))
+    assert level < 40.0
+    r_mesh = float(np.linalg.norm(extract_mesh(field, level=level).vertices, axis=1).mean())
+    assert abs(r_mesh - r_plain) < 0.25 * field.voxel_size, (r_mesh, r_plain)
+
+
+def test_the_silhouette_tolerance_takes_a_lower_level_that_moves_the_surface_less_than_a_voxel():
+    field = VoxelField(VoxelFieldConfig(resolution=33, blob_density=0.0))
+    field.set_density_(sphere_density(0.45, sigma_max=100.0, softness=0.04))
+    exact = silhouette_level(field, 64, tolerance=0.0)
+    loose = silhouette_level(field, 64)
+    assert loose < exact
+    r_exact = float(np.linalg.norm(extract_mesh(field, level=exact).vertices, axis=1).mean())
+    r_loose = float(np.linalg.norm(extract_mesh(field, level=loose).vertices, axis=1).mean())
+    assert 0.0 < r_loose - r_exact < field.voxel_size, (r_exact, r_loose)
+
+
 def silhouette_radius(alpha: torch.Tensor, distance: float, fov_deg: float = 40.0) -> float:
     """Radius of the sphere whose projection covers as many pixels with α > 0.5 as ``alpha``."""
     size = alpha.shape[-1]

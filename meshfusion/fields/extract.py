@@ -3,19 +3,29 @@
 Threshold rule (``extraction_level``, default ``rule="silhouette"``): the density level σ*
 whose level set {σ ≥ σ*} has the same silhouettes as the rendered object. A pixel lies
 inside the silhouette of {σ ≥ L} exactly when the largest σ along its ray is ≥ L, and
-inside the rendered object when its accumulated alpha is ≥ 0.5; σ* is the L that
-maximises the IoU of the two masks over 12 views spanning the training cameras
-(toyworld.md draws elevations from −10° to 80°; the views sit at −10°, 15° and 75°, all
-round). Why: the prior only ever judged the field through its renders, so the mesh should
-look like them; a level fixed in advance cannot know how soft the field's edges are (a soft
-edge renders opaque well outside any one-step level because grazing rays cross a lot of thin
-fog; measured in tests/test_fields.py).
+inside the rendered object when its accumulated alpha is ≥ 0.5; the IoU of the two masks
+is measured over 12 views spanning the training cameras (toyworld.md draws elevations from
+−10° to 80°; the views sit at −10°, 15° and 75°, all round), and σ* is the lowest level whose
+IoU is within ``SILHOUETTE_IOU_TOLERANCE`` (1 %) of the best. Why the silhouettes: the prior
+only ever judged the field through its renders, so the mesh should look like them; a level
+fixed in advance cannot know how soft the field's edges are (a soft edge renders opaque well
+outside any one-step level because grazing rays cross a lot of thin fog; measured in
+tests/test_fields.py). Why the lowest level near the best: near its maximum the IoU hardly
+changes with the level (a ring of pixels), and a silhouette is drawn by an object's outline
+only; the levels it cannot tell apart differ inside the outline, where SDS often leaves the
+sides fainter than the edges (a pyramid's sides, lower than its edges, left holes and handles
+at the old choice, the middle of the best levels). Over 43 stage-1 fields of the default
+preset the lowest level within 1 % lowered the mean Chamfer-L1 from 0.0231 to 0.0212
+(docs/stage1_experiments.md).
 
 Fallback (``rule="step"``, and when no pixel renders opaque): σ* = ln 2 / δ, the density
 at which one render step of length δ has opacity 0.5, δ = 2·bound / n_samples (the bin
-width of a ray through the middle of the cube). Either level is clamped into the field's
+width of a ray through the middle of the cube). This level is clamped into the field's
 actual range, [min + 0.1 %, min + 95 %] of the span of σ over the grid's vertices, so the
-iso-surface exists (the upper end matters: a faint field that never reaches ln 2 / δ).
+iso-surface exists (the upper end matters: a faint field that never reaches ln 2 / δ). The
+silhouette level needs no clamp: it is one of the densities sampled inside the field. (It was
+clamped too until the twenty-ninth session, and a field with a few very dense vertices, a
+span of 76,000, had its level raised from 10 to 76 by the clamp's lower end.)
 
 Output frame: toyworld.md (y up, front +z, world units). Faces are wound counter-clockwise
 seen from outside (outward normals, positive signed volume). Vertex colours are the albedo
@@ -47,6 +57,9 @@ class CoarseMesh:
 
 LevelRule = Literal["silhouette", "step"]
 
+SILHOUETTE_IOU_TOLERANCE = 0.01
+"""The silhouette level is the lowest whose mask IoU is within this of the best level's."""
+
 
 def _clamp_to_range(field: VoxelField, level: float) -> float:
     with torch.no_grad():
@@ -71,9 +84,11 @@ def level_cameras() -> Cameras:
 
 @torch.no_grad()
 def silhouette_level(
-    field: VoxelField, n_samples: int = 64, size: int = 64, cameras: Cameras | None = None
+    field: VoxelField, n_samples: int = 64, size: int = 64, cameras: Cameras | None = None,
+    tolerance: float = SILHOUETTE_IOU_TOLERANCE,
 ) -> float | None:
-    """The level whose silhouettes best match the rendered alpha ≥ 0.5 masks (None: nothing opaque)."""
+    """The lowest level whose silhouettes match the rendered alpha ≥ 0.5 masks within ``tolerance``
+    of the best level's IoU (None: nothing renders opaque)."""
     from meshfusion.render.volume import composite_weights, ray_box_intersect, stratified_samples
 
     cams = cameras or level_cameras()
@@ -101,18 +116,15 @@ def silhouette_level(
     inter = (inside & mask[None]).sum(1).float()
     union = (inside | mask[None]).sum(1).float()
     iou = inter / union.clamp_min(1)
-    best = iou >= iou.max() - 1e-6
-    # The plateau of equally good levels: take its geometric middle.
-    good = levels[best]
-    return float(torch.sqrt(good.min() * good.max()))
+    return float(levels[iou >= iou.max() - tolerance].min())
 
 
 def extraction_level(field: VoxelField, n_samples: int = 64, rule: LevelRule = "silhouette") -> float:
     """The density threshold for ``extract_mesh`` (see the module docstring for the rule)."""
     level = silhouette_level(field, n_samples) if rule == "silhouette" else None
     if level is None:
-        level = step_level(field, n_samples)
-    return _clamp_to_range(field, level)
+        return _clamp_to_range(field, step_level(field, n_samples))
+    return level
 
 
 @torch.no_grad()
@@ -162,4 +174,4 @@ def _signed_volume(verts: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-__all__ = ["CoarseMesh", "LevelRule", "extraction_level", "silhouette_level", "step_level", "level_cameras", "extract_mesh"]
+__all__ = ["CoarseMesh", "LevelRule", "SILHOUETTE_IOU_TOLERANCE", "extraction_level", "silhouette_level", "step_level", "level_cameras", "extract_mesh"]
