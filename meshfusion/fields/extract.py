@@ -14,9 +14,9 @@ tests/test_fields.py). Why the lowest level near the best: near its maximum the 
 changes with the level (a ring of pixels), and a silhouette is drawn by an object's outline
 only; the levels it cannot tell apart differ inside the outline, where SDS often leaves the
 sides fainter than the edges (a pyramid's sides, lower than its edges, left holes and handles
-at the old choice, the middle of the best levels). Over 43 stage-1 fields of the default
-preset the lowest level within 1 % lowered the mean Chamfer-L1 from 0.0231 to 0.0212
-(docs/stage1_experiments.md).
+at the old choice, the middle of the best levels). On the default preset's stage-1 fields of
+the 42 plain prompts the lowest level within 1 % gave a mean Chamfer-L1 of 0.0212, the middle
+0.0230 (docs/stage1_experiments.md).
 
 Fallback (``rule="step"``, and when no pixel renders opaque): σ* = ln 2 / δ, the density
 at which one render step of length δ has opacity 0.5, δ = 2·bound / n_samples (the bin
@@ -24,7 +24,7 @@ width of a ray through the middle of the cube). This level is clamped into the f
 actual range, [min + 0.1 %, min + 95 %] of the span of σ over the grid's vertices, so the
 iso-surface exists (the upper end matters: a faint field that never reaches ln 2 / δ). The
 silhouette level needs no clamp: it is one of the densities sampled inside the field. (It was
-clamped too until the twenty-ninth session, and a field with a few very dense vertices, a
+clamped too until the thirtieth session, and a field with a few very dense vertices, a
 span of 76,000, had its level raised from 10 to 76 by the clamp's lower end.)
 
 Output frame: toyworld.md (y up, front +z, world units). Faces are wound counter-clockwise
