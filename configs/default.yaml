@@ -15,7 +15,8 @@ stage1:
   checkpoint_every: 100
 # Stage 2: 120 steps (60 in fast): from stage 1's surface, with the sharper rasterizer, more steps
 # keep helping (docs/stage2_experiments.md). Its grid is 24³ cubes (the dataclass default): 32³
-# was slower and no more accurate (docs/bench_tetgrid.md).
+# was slower and no more accurate (docs/bench_tetgrid.md). Its time range, t 0.4 annealed to 0.2
+# (the dataclass default since the thirty-second session), keeps stage 2 closer to stage 1's shape.
 stage2:
   steps: 120
   checkpoint_every: 40

@@ -11,12 +11,16 @@ stage1:
 # Stage 2: 60 steps on a 24³ grid, at half default's learning rate with 10 smoothing iterations: at
 # default's 0.08 with 20 the 9 bench prompts came out at 0.0276 against 0.0299, but stage 2 left small
 # handles (the white cylinder genus 2) that stage 3 cannot simplify away (6,688 faces at the end;
-# 1,530 on average against 533) (docs/stage2_experiments.md).
+# 1,530 on average against 533) (docs/stage2_experiments.md). Its time range keeps the old upper
+# end, t 0.6 annealed to 0.3: default's 0.4 → 0.2 made fast's 9 bench prompts worse (0.0198 against
+# 0.0188): its coarser stage 1 seems to need the larger changes that noisier images allow.
 stage2:
   steps: 60
   tet_res: 24
   lr: 0.04
   grad_smoothing: 10
+  t_max: 0.6
+  t_max_final: 0.3
 # Stage 3: a 2% bound, in line with fast's coarser stage 1 (a few hundred faces per object).
 stage3:
   max_error: 0.02

@@ -138,10 +138,10 @@ class Stage2Config:
     """Classifier-free guidance scale of the SDS gradient. Lower than stage 1's 20: at 20 the prior's samples are 9–24% larger than the objects (bench/bench_prior.py's silhouette bias), and stage 2 only refines a shape that is already there; 7.5 gave 7 of the bench's 9 default stage-2 meshes a lower Chamfer-L1 (docs/stage2_experiments.md)."""
     t_min: float = 0.02
     """Lower end of the diffusion time range (refinement uses smaller t than stage 1)."""
-    t_max: float = 0.6
-    """Upper end of the diffusion time range at the start."""
-    t_max_final: float = 0.3
-    """Upper end of the time range at the last step (linear annealing)."""
+    t_max: float = 0.4
+    """Upper end of the diffusion time range at the start. 0.4 since the thirty-second session (0.6 before): on default stage-1 meshes (seed 0) 0.6 → 0.4 took the mean Chamfer-L1 after stages 2 and 3 from 0.0192 to 0.0174 on the 9 core prompts (better on 6) and from 0.0220 to 0.0205 on 12 more (better on 6, worse on 6); the fast preset keeps 0.6, which its coarser stage 1 did better with (docs/stage2_experiments.md)."""
+    t_max_final: float = 0.2
+    """Upper end of the time range at the last step (linear annealing; 0.3 before the thirty-second session)."""
     view_prompts: bool = True
     """Append each camera's view word to the prompt (DreamFusion §3.2)."""
     camera_condition: bool = True

@@ -51,6 +51,9 @@ def test_presets():
     default = RunConfig()
     fast_yaml = yaml.safe_load((CONFIGS_DIR / "fast.yaml").read_text())
     assert (fast.stage1.steps, fast.stage2.tet_res) == (fast_yaml["stage1"]["steps"], fast_yaml["stage2"]["tet_res"])
+    # stage 2's time range: fast keeps the wider one it was measured best with, quality inherits default's
+    assert (fast.stage2.t_max, fast.stage2.t_max_final) == (fast_yaml["stage2"]["t_max"], fast_yaml["stage2"]["t_max_final"])
+    assert fast.stage2.t_max > default.stage2.t_max and quality.stage2.t_max == default.stage2.t_max
 
     def work(c):  # renders per stage, and tets
         return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)
