@@ -139,7 +139,7 @@ class Stage2Config:
     t_min: float = 0.02
     """Lower end of the diffusion time range (refinement uses smaller t than stage 1)."""
     t_max: float = 0.4
-    """Upper end of the diffusion time range at the start. 0.4 since the thirty-second session (0.6 before): on default stage-1 meshes (seed 0) 0.6 → 0.4 took the mean Chamfer-L1 after stages 2 and 3 from 0.0192 to 0.0174 on the 9 core prompts (better on 6) and from 0.0220 to 0.0205 on 12 more (better on 6, worse on 6); the fast preset keeps 0.6, which its coarser stage 1 did better with (docs/stage2_experiments.md)."""
+    """Upper end of the diffusion time range at the start. 0.4 since the thirty-second session (0.6 before): on default stage-1 meshes (seed 0) 0.6 → 0.4 took the mean Chamfer-L1 after stages 2 and 3 from 0.0192 to 0.0174 on the 9 core prompts, where it was chosen, but only from 0.0197 to 0.0195 over all 42 plain prompts (better on 20, worse on 22: pyramids and tori gain, cones, cylinders and spheres lose); it was kept for the pyramids' normal consistency (≥ 0.95 on 4 of 7, none before). The fast preset keeps 0.6, which its coarser stage 1 did better with (docs/stage2_experiments.md)."""
     t_max_final: float = 0.2
     """Upper end of the time range at the last step (linear annealing; 0.3 before the thirty-second session)."""
     view_prompts: bool = True
