@@ -326,7 +326,7 @@ def test_clean_mesh_closes_a_cube_rounded_at_the_bottom_and_the_front():
 
 def test_clean_mesh_closes_a_pyramid_whose_sides_bow_out_with_the_looser_bound():
     """The toy pyramid with its four sides bowed up to 0.025 outward (1.8% of its diagonal, as SDS
-    leaves them): too curved for flattening's bound (1.2%), inside the polyhedron's (2.5%); it
+    leaves them): too curved for flattening's bound (1.2%), inside the polyhedron's (3%); it
     ends as the 6-triangle pyramid."""
     apex, base = np.array([0.0, 0.4, 0.0]), [(-0.4, -0.4), (0.4, -0.4), (0.4, 0.4), (-0.4, 0.4)]
     corners = np.array([[x, -0.4, z] for x, z in base] + [apex])
@@ -351,3 +351,55 @@ def test_clean_mesh_closes_a_pyramid_whose_sides_bow_out_with_the_looser_bound()
     assert loose.report["polyhedron"]["accepted"] and loose.report["polyhedron"]["planes"] == 5
     assert len(loose.mesh.faces) == 6 and loose.mesh.is_watertight
     assert np.linalg.norm(np.asarray(loose.mesh.vertices) - apex, axis=1).min() < 0.03
+
+
+def _cube_flat_sides(planes: np.ndarray, least_squares_planes: np.ndarray | None = None):
+    """A CleanResult of the unit cube (its own cleaned mesh) and FlatSides with the given planes: a face
+    belongs to the plane whose normal it shares, to none (-1) where no plane has its normal."""
+    from meshfusion.mesh.pipeline import CleanResult, FlatSides
+
+    cube = _cube(2)
+    v, f = np.asarray(cube.vertices, dtype=np.float64), np.asarray(cube.faces, dtype=np.int64)
+    agree = cube.face_normals @ planes[:, :3].T  # [F, R]
+    region = np.where(agree.max(axis=1) > 0.999, agree.argmax(axis=1), -1)
+    sides = FlatSides(v, f, float(np.linalg.norm(cube.extents)), region, planes, {}, least_squares_planes)
+    return CleanResult(mesh=cube, cleaned=cube), sides
+
+
+def test_polyhedron_falls_back_to_least_squares_planes_where_the_settled_bottom_cuts_the_box():
+    """A rounded cube bottom can count as soft-rimmed, and its plane settles inward: here 0.15 into
+    the box, whose polyhedron is then too far from the mesh. The least-squares planes close the box."""
+    from meshfusion.mesh.pipeline import polyhedron_of_flat_sides
+
+    settled = _CUBE_PLANES.copy()
+    settled[3, 3] = 0.35  # the bottom (-y) moved up by 0.15
+    first, sides = _cube_flat_sides(settled, least_squares_planes=_CUBE_PLANES)
+    poly, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
+    assert report["accepted"] and report["soft_rims_settled"] is False
+    assert len(poly.faces) == 12 and _distance_to_cube_sides(np.asarray(poly.vertices)).max() < 1e-9
+    first, sides = _cube_flat_sides(settled)  # without the least-squares planes: refused
+    poly, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
+    assert poly is None and report["reason"] == "too far from the mesh" and "soft_rims_settled" not in report
+    right = _CUBE_PLANES.copy()
+    first, sides = _cube_flat_sides(right, least_squares_planes=_CUBE_PLANES + [0, 0, 0, 0.001])
+    _, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
+    assert report["accepted"] and report["soft_rims_settled"] is True  # settled planes first
+
+
+def test_polyhedron_without_a_wrong_side_where_that_side_keeps_it_off_the_mesh():
+    """Five sides of the cube and, instead of the bottom, a bevel along its bottom edge (a region
+    grown along SDS's rounded edge): it slopes the bottom up by 0.27 at x = -0.5, too far from the
+    mesh. Without the bevel, the plane through the uncovered bottom closes the box."""
+    from meshfusion.mesh.pipeline import polyhedron_of_flat_sides
+
+    n = np.array([-0.264, -0.964, 0.0]) / np.linalg.norm([-0.264, -0.964, 0.0])
+    bevel = np.append(n, n @ [0.5, -0.5, 0.0])  # through the bottom's +x edge
+    planes = np.vstack([_CUBE_PLANES[[0, 1, 2, 4, 5]], bevel])
+    first, sides = _cube_flat_sides(planes)
+    assert (sides.face_region == -1).sum() == len(sides.faces) // 6  # the bottom: no plane has its normal
+    poly, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
+    assert report["accepted"] and report["dropped_plane"] == 5 and report["added_planes"] == 1
+    assert len(poly.faces) == 12 and _distance_to_cube_sides(np.asarray(poly.vertices)).max() < 1e-6
+    first, sides = _cube_flat_sides(planes[:5])  # the five right sides alone close the same box
+    _, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
+    assert report["accepted"] and "dropped_plane" not in report

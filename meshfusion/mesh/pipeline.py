@@ -37,10 +37,11 @@ class PlanarSettings:
     absorb_distance: float = 0.02
     settle_soft_rims: bool = True  # soft-rimmed flat sides go to their inward 5% quantile (planar.settle_soft_rimmed_planes)
     polyhedron: bool = True  # where four or more flat sides close a convex polyhedron near the mesh, it is the result
-    # The polyhedron's own search for flat sides lets them bow out twice as far (2.5% of the
+    # The polyhedron's own search for flat sides lets them bow out 2.5 times as far (3% of the
     # diagonal): what it gives is kept only within the error bound of the mesh, and a pyramid's
-    # sides, which SDS leaves a little convex, pass it (4 of 7 default pyramids, against 2).
-    polyhedron_max_deviation: float = 0.025
+    # sides, which SDS leaves a little convex, pass it (docs/stage3_flatten.md: 2.5% from the
+    # twenty-third session, 3% since the thirty-third).
+    polyhedron_max_deviation: float = 0.03
 
 
 POLYHEDRON_SAMPLES = 20000  # surface samples per direction when a polyhedron is measured against the dense mesh
@@ -216,6 +217,7 @@ class FlatSides:
     face_region: np.ndarray  # [F] int64: the flat side of each dense face, -1 for none
     planes: np.ndarray  # [R, 4] float64: unit outward normal n and offset d of each side (n · x = d)
     report: dict  # regions, soft-rimmed regions, the share of the area on a flat side
+    least_squares_planes: np.ndarray | None = None  # [R, 4] the planes before soft-rimmed ones were settled (None: none were)
 
 
 def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
@@ -230,9 +232,11 @@ def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
     dense_region, planes = pl.find_planar_regions(
         dense_v, dense_f, settings.max_angle_deg, settings.min_area_fraction, settings.max_deviation * diag, normals=normals
     )
-    soft_rims = 0
+    soft_rims, least_squares = 0, None
     if len(planes) and settings.settle_soft_rims:
+        least_squares = planes
         planes, soft_rims = pl.settle_soft_rimmed_planes(dense_v, dense_f, dense_region, planes, normals)
+        least_squares = least_squares if soft_rims else None
     if len(planes) and settings.absorb_angle_deg > 0:
         dense_region = pl.absorb_into_regions(
             dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag, normals=normals
@@ -243,7 +247,7 @@ def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
         "soft_rimmed_regions": soft_rims,
         "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
     }
-    return FlatSides(dense_v, dense_f, diag, dense_region, planes, report)
+    return FlatSides(dense_v, dense_f, diag, dense_region, planes, report, least_squares)
 
 
 def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: float, max_distance: float,
@@ -257,7 +261,10 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     `max_faces`. If the planes leave it open, planes through the surface they do not cover may
     close it: one through all of it (planar.plane_of_uncovered_surface), else one opposite each
     flat side without an opposite (planar.planes_opposite_unpaired_sides); report["added_planes"]
-    counts them. None otherwise, and a report of the measures."""
+    counts them. Soft-rimmed sides are tried settled first, then at their least-squares planes
+    (report["soft_rims_settled"]); if neither is near enough, each side is left out in turn (a wrong
+    side found along a rounded edge) and the nearest polyhedron within the bounds is taken
+    (report["dropped_plane"]). None otherwise, and a report of the measures."""
     import trimesh
 
     from meshfusion.mesh import planar as pl
@@ -282,8 +289,11 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     def near_enough(trial) -> bool:
         return trial[1] <= max_error and trial[2] <= max_distance
 
-    best = measured(sides.planes)
-    if best is None:
+    def nearest(planes: np.ndarray) -> tuple[tuple | None, int]:
+        """The polyhedron of `planes` (or of them and planes added to close it) and how many were added."""
+        trial = measured(planes)
+        if trial is not None:
+            return trial, 0
         # Sides not found (SDS rounds a box's bottom off, and the front under a painted mark):
         # planes through the surface that no flat side covers may close it. First one plane
         # through all of it, where it faces one way; if that does not close a polyhedron near
@@ -293,16 +303,42 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
             one = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
             if one is not None:
                 yield one[None]
-            yield pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, sides.planes)
+            yield pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, planes)
 
+        best, added = None, 0
         for extra in candidates():
-            trial = measured(np.vstack([sides.planes, extra])) if len(extra) else None
+            trial = measured(np.vstack([planes, extra])) if len(extra) else None
             if trial is None:
                 continue
             if near_enough(trial) or best is None or trial[1] < best[1]:  # else the nearest, for the report
-                best, report["added_planes"] = trial, int(len(extra))
+                best, added = trial, int(len(extra))
             if near_enough(trial):
                 break
+        return best, added
+
+    # The soft-rimmed sides settled inward first (their least-squares planes lie in SDS's bulge below
+    # a base); where that polyhedron is not near enough, the least-squares planes (a rounded cube
+    # bottom that qualified as soft-rimmed: settled, it cut off the bottom's edges).
+    best = None
+    plane_sets = [sides.planes] + ([sides.least_squares_planes] if sides.least_squares_planes is not None else [])
+    for settled, planes in zip((True, False), plane_sets):
+        trial, added = nearest(planes)
+        if trial is None:
+            continue
+        if best is None or near_enough(trial) or (not near_enough(best) and trial[1] < best[1]):
+            best, report["added_planes"] = trial, added
+            if sides.least_squares_planes is not None:
+                report["soft_rims_settled"] = settled
+        if near_enough(best):
+            break
+    if best is not None and not near_enough(best) and len(sides.planes) >= 5:
+        # One wrong side (a bevel found along a rounded bottom edge instead of the bottom) keeps the
+        # polyhedron off the mesh: without it, the planes added to close it may fit. The nearest
+        # polyhedron of those within the bounds.
+        for i in range(len(sides.planes)):
+            trial, added = nearest(np.delete(sides.planes, i, axis=0))
+            if trial is not None and near_enough(trial) and (not near_enough(best) or trial[1] < best[1]):
+                best, report["added_planes"], report["dropped_plane"] = trial, added, i
     if best is None:
         return None, report | {"reason": "the planes do not close a convex polyhedron"}
     (v, f), mean_distance, hausdorff = best
