@@ -196,11 +196,11 @@ class Stage3Config:
     """Flattening moves no vertex further than this fraction of the bounding-box diagonal."""
     polyhedron_from_planes: bool = True
     """Where four or more flat sides close a convex polyhedron (a box, a wedge) whose mean distance
-    to the mesh is within max_error, and no point farther than twice planar_max_move, that
+    to the mesh is within max_error (1% where max_error is tighter), and no point farther than twice planar_max_move, that
     polyhedron is the result: a box's geometry ends with 12 triangles, its edges and corners sharp,
     where flattening left SDS's rounded edges and corners with 82–240 faces; one more plane through
     the surface no flat side covers may close it (a rounded-off bottom). Its mean distance keeps
-    max_error, but single points may differ by up to twice planar_max_move: a small knob on a box
+    that bound, but single points may differ by up to twice planar_max_move: a small knob on a box
     is lost (turn this off for such meshes). Needs flatten_planes (docs/stage3_flatten.md)."""
 
 

@@ -403,3 +403,12 @@ def test_polyhedron_without_a_wrong_side_where_that_side_keeps_it_off_the_mesh()
     first, sides = _cube_flat_sides(planes[:5])  # the five right sides alone close the same box
     _, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
     assert report["accepted"] and "dropped_plane" not in report
+
+
+def test_a_tight_bound_still_closes_a_bumpy_cube_within_one_percent():
+    """The polyhedron's mean-distance bound is never under 1% of the diagonal: at a simplification
+    bound of 0.1% (tighter than the bumps' mean distance from the box) the box still closes."""
+    m = _bumpy(_cube(), 0.01)
+    closed = clean_mesh(m, max_error=0.001, planar=PlanarSettings())
+    assert closed.report["polyhedron"]["accepted"] and len(closed.mesh.faces) == 12
+    assert 0.001 < closed.report["polyhedron"]["mean_distance_relative"] <= 0.01

@@ -44,6 +44,10 @@ class PlanarSettings:
     polyhedron_max_deviation: float = 0.03
 
 
+# The polyhedron's mean-distance bound is max_error, but never under 1% of the diagonal: SDS leaves a
+# box's sides further than that from their planes on average, so a tighter simplification bound
+# (the quality preset's 0.3%) refused every box and its cube kept 712 faces (docs/stage3_flatten.md).
+POLYHEDRON_MIN_ERROR = 0.01
 POLYHEDRON_SAMPLES = 20000  # surface samples per direction when a polyhedron is measured against the dense mesh
 SHORT_EDGE = 1e-4  # edges of the flattened mesh shorter than this fraction of the diagonal are collapsed
 # Colour boundaries (meshfusion.mesh.colour_fit): faces whose fitted colour misses the cleaned mesh's
@@ -403,7 +407,8 @@ def clean_mesh(
         mesh; report["planar"] gives how far flattening moved vertices. Before that, where four
         or more flat sides (found again with planar.polyhedron_max_deviation as their bowing
         bound) close a convex polyhedron whose mean distance to the cleaned mesh is within
-        max_error (and none farther than twice planar.max_move), that polyhedron is the result
+        max_error, or POLYHEDRON_MIN_ERROR where max_error is tighter (and none farther than twice
+        planar.max_move), that polyhedron is the result
         instead (a box comes out with 12 triangles); report["polyhedron"] says why or why not.
         Like flattening, it does not keep the Hausdorff bound against the cleaned mesh: single
         points may differ by up to twice planar.max_move (a rounded corner filled in, a small
@@ -417,7 +422,7 @@ def clean_mesh(
     if poly_sides is None:
         first.report["polyhedron"] = {"accepted": False, "reason": "turned off"}
     else:
-        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max_error, 2 * planar.max_move, max_faces)
+        poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max(max_error, POLYHEDRON_MIN_ERROR), 2 * planar.max_move, max_faces)
         if poly is not None:
             haus = first.report["polyhedron"]["hausdorff_relative"]
             report = first.report | {
