@@ -56,8 +56,12 @@ class Stage1Config:
     """The learning rate at the last step, as a fraction of lr (exponential decay)."""
     guidance_scale: float = 20.0
     """Classifier-free guidance scale of the SDS gradient (at the first step)."""
-    guidance_scale_final: float | None = None
-    """Guidance scale at the last step, reached by linear annealing from guidance_scale (null: constant)."""
+    guidance_scale_final: float | None = 7.5
+    """Guidance scale at the last step, reached by linear annealing from guidance_scale (null: constant).
+    7.5 since the thirty-third session: over the 42 plain prompts (default, seed 0) stage 1's mean
+    Chamfer-L1 went 0.0212 -> 0.0205, better on 35, and successes 31 -> 32; the pyramids kept genus 0
+    (with the old mesh level three grew handles). The fast preset keeps a constant 20 (not measured
+    with annealing) (docs/stage1_experiments.md)."""
     t_min: float = 0.2
     """Lower end of the diffusion time range t ~ U(t_min, t_max) (fractions of the 1000 steps)."""
     t_max: float = 0.98
