@@ -266,9 +266,9 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     close it: one through all of it (planar.plane_of_uncovered_surface), else one opposite each
     flat side without an opposite (planar.planes_opposite_unpaired_sides); report["added_planes"]
     counts them. Soft-rimmed sides are tried settled first, then at their least-squares planes
-    (report["soft_rims_settled"]); if neither is near enough, each side is left out in turn (a wrong
-    side found along a rounded edge) and the nearest polyhedron within the bounds is taken
-    (report["dropped_plane"]). None otherwise, and a report of the measures."""
+    (report["soft_rims_settled"]); if they close one but none near enough, each side is left out in
+    turn (a wrong side found along a rounded edge) and the nearest polyhedron within the bounds is
+    taken (report["dropped_plane"]; the settled planes). None otherwise, and a report of the measures."""
     import trimesh
 
     from meshfusion.mesh import planar as pl
@@ -343,6 +343,8 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
             trial, added = nearest(np.delete(sides.planes, i, axis=0))
             if trial is not None and near_enough(trial) and (not near_enough(best) or trial[1] < best[1]):
                 best, report["added_planes"], report["dropped_plane"] = trial, added, i
+                if sides.least_squares_planes is not None:
+                    report["soft_rims_settled"] = True
     if best is None:
         return None, report | {"reason": "the planes do not close a convex polyhedron"}
     (v, f), mean_distance, hausdorff = best
