@@ -238,9 +238,8 @@ def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
     )
     soft_rims, least_squares = 0, None
     if len(planes) and settings.settle_soft_rims:
-        least_squares = planes
-        planes, soft_rims = pl.settle_soft_rimmed_planes(dense_v, dense_f, dense_region, planes, normals)
-        least_squares = least_squares if soft_rims else None
+        settled, soft_rims = pl.settle_soft_rimmed_planes(dense_v, dense_f, dense_region, planes, normals)
+        least_squares, planes = (planes if soft_rims else None), settled
     if len(planes) and settings.absorb_angle_deg > 0:
         dense_region = pl.absorb_into_regions(
             dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag, normals=normals
@@ -293,6 +292,10 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     def near_enough(trial) -> bool:
         return trial[1] <= max_error and trial[2] <= max_distance
 
+    # The plane through the surface no flat side covers depends on the regions only: found once for
+    # every plane set tried below.
+    uncovered = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
+
     def nearest(planes: np.ndarray) -> tuple[tuple | None, int]:
         """The polyhedron of `planes` (or of them and planes added to close it) and how many were added."""
         trial = measured(planes)
@@ -304,9 +307,8 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
         # enough to the mesh, one opposite each flat side that has no opposite. (Where both
         # close one, the single plane sits higher in a bulging bottom, nearer the true side.)
         def candidates():
-            one = pl.plane_of_uncovered_surface(sides.vertices, sides.faces, sides.face_region)
-            if one is not None:
-                yield one[None]
+            if uncovered is not None:
+                yield uncovered[None]
             yield pl.planes_opposite_unpaired_sides(sides.vertices, sides.faces, sides.face_region, planes)
 
         best, added = None, 0
