@@ -101,6 +101,17 @@ def sample_cameras(
     )
 
 
+def coverage_cameras(azimuth_step_deg: float = 15.0, elevation_step_deg: float = 10.0) -> Cameras:
+    """A grid over the whole camera distribution of ``sample_cameras``: every azimuth step, every
+    elevation step from the lowest to the highest, at the nearest and the farthest distance (what
+    the cameras of a run can see, for ``meshfusion.mesh.unseen_colours``)."""
+    lo, hi = ELEVATION_RANGE_DEG
+    azimuths = torch.arange(0.0, 360.0, azimuth_step_deg)
+    elevations = torch.linspace(lo, hi, int(round((hi - lo) / elevation_step_deg)) + 1)
+    a, e, d = torch.meshgrid(azimuths, elevations, torch.tensor(DISTANCE_RANGE), indexing="ij")
+    return Cameras(a.reshape(-1), e.reshape(-1), d.reshape(-1))
+
+
 def four_views(distance: float = 2.3, elevation_deg: float = 15.0) -> Cameras:
     """The preview cameras: front, side, back, overhead (DreamFusion's view words)."""
     return Cameras.from_lists([0.0, 90.0, 180.0, 0.0], [elevation_deg, elevation_deg, elevation_deg, 75.0], [distance] * 4)

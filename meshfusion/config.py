@@ -106,6 +106,8 @@ class Stage1Config:
     """Radius of the initial density blob, world units."""
     close_tunnels: int = 2
     """Before meshing, fill tunnels and slits narrower than about twice this many voxels (a morphological closing of the solid; 0: off). A torus's hole is wider and stays."""
+    fill_unseen_colours: bool = True
+    """Give the mesh's vertices that no camera of the run's distribution sees (a cube's bottom) the colour of the seen surface around them, by harmonic interpolation over the mesh (meshfusion.mesh.unseen_colours); SDS leaves their colour as it was before the run."""
     inject_nan_at: int = -1
     """Test hook of the stability suite: poison the density with NaN after this step (-1: never)."""
     checkpoint_every: int = 100
@@ -172,6 +174,8 @@ class Stage2Config:
     """Smooth the final surface with this many rounds of bilateral normal filtering and as many of the vertex update (0: off; meshfusion.mesh.denoise): flat and evenly curved parts lose SDS's bumps, creases are kept, and no vertex move may make the surface cross itself. Off by default: at 20, over 34 default prompts, normal consistency after stage 3 rose from 0.901 to 0.913 at the same mean Chamfer-L1 (0.0226), but on 3 of them stage 3's simplified meshes crossed themselves and it kept 2,700 to 11,000 faces (docs/stage2_experiments.md)."""
     denoise_sigma_normal: float = 0.2
     """How different (|n_i − n_j|) two neighbouring faces' normals may be and still be smoothed together: about 0.2 smooths bumps of up to ~12° and keeps a cube's 90° edges."""
+    fill_unseen_colours: bool = True
+    """As stage 1's: the vertices no camera sees get the colour of the seen surface around them. Without it stage 3 splits a plain cube's faces along the streaks of its unseen bottom (74–106 faces instead of 12)."""
     checkpoint_every: int = 40
     """Checkpoint every N steps (and at the end)."""
 

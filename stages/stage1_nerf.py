@@ -191,8 +191,10 @@ class CoarseNeRFStage:
         import numpy as np
         import trimesh
 
+        from meshfusion.cameras import coverage_cameras
         from meshfusion.fields.artifact import FIELD_FILE, save_field
         from meshfusion.fields.extract import extract_mesh, extraction_level
+        from meshfusion.mesh.unseen_colours import fill_unseen_mesh_colours
         from meshfusion.render.preview import save_stage_mesh
 
         self.field.update_occupancy()
@@ -204,6 +206,7 @@ class CoarseNeRFStage:
             raise RuntimeError("stage 1 collapsed to an empty scene (no surface above the density threshold); try another --seed, or a lower guidance scale")
         colors = (np.clip(coarse.colours, 0, 1) * 255).round().astype(np.uint8)
         mesh = trimesh.Trimesh(coarse.vertices, coarse.faces, vertex_colors=colors, process=False)
+        unseen_filled = fill_unseen_mesh_colours(mesh, coverage_cameras().positions().numpy()) if self.cfg.fill_unseen_colours else 0
         stats = {
             "field_parameters": self.field.parameter_count(),
             "field_parameters_in_use": self.field.parameters_in_use(),
@@ -213,6 +216,7 @@ class CoarseNeRFStage:
             "level_rule": "silhouette: the lowest density level whose marching-cubes silhouettes match the rendered alpha masks within 1% IoU of the best level",
             "cavity_vertices_filled": cavity_vertices,
             "tunnel_vertices_closed": tunnel_vertices,
+            "unseen_vertices_recoloured": unseen_filled,
             "faces": int(len(mesh.faces)),
             "vertices": int(len(mesh.vertices)),
             "nan_recoveries": self.nan_recoveries,

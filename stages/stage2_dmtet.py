@@ -201,7 +201,9 @@ class DMTetStage:
     def finish(self, stage_dir: Path) -> Path:
         import trimesh
 
+        from meshfusion.cameras import coverage_cameras
         from meshfusion.mesh.denoise import denoise_surface
+        from meshfusion.mesh.unseen_colours import fill_unseen_mesh_colours
         from meshfusion.render.preview import save_stage_mesh
 
         with torch.no_grad():
@@ -218,8 +220,10 @@ class DMTetStage:
             colours = self.field.albedo_at(mv).clamp(0, 1)
         vc = (colours.cpu().numpy() * 255).round().astype(np.uint8)
         mesh = trimesh.Trimesh(mv.cpu().numpy(), faces_np, vertex_colors=vc, process=False)
+        unseen_filled = fill_unseen_mesh_colours(mesh, coverage_cameras().positions().numpy()) if self.cfg.fill_unseen_colours else 0
         stats = {"tet_grid": self.cfg.tet_grid, "tet_vertices": self.grid.num_vertices, "tets": self.grid.num_tets,
-                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight), **denoise_stats}
+                 "faces": int(faces.shape[0]), "vertices": int(mv.shape[0]), "watertight": bool(mesh.is_watertight),
+                 "unseen_vertices_recoloured": unseen_filled, **denoise_stats}
         out = save_stage_mesh(mesh, stage_dir, stats)
         self.ctx.logger.info(f"stage2: {stats}")
         return out

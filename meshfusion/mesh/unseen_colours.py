@@ -1,0 +1,148 @@
+"""Vertex colours for the parts of a mesh that no training camera sees, filled from the parts they see.
+
+Score distillation only shapes the colour of what the cameras see. The toy world's cameras
+(toyworld.md) sit between −10° and 80° of elevation at a distance of 2–2.6, so they never see a
+cube's bottom face from the front: its colour is whatever the colour field held there before the
+run (on the default cubes of the thirty-third session: light streaks over the blue cube's bottom,
+5% of its vertices more than 0.3 off its body colour), and stage 3 then splits faces to follow
+those streaks (a plain cube with 74–106 faces instead of 12).
+
+1. ``seen_vertices``: a vertex is seen when some camera position lies in front of it, at more than
+   ``min_cos`` (cosine between the vertex normal and the direction to the camera). Occlusion is not
+   tested, so a vertex hidden behind another part of the mesh counts as seen: the test only ever
+   leaves colours as they are where it is unsure. The normals are smoothed first
+   (``smoothed_normals``), and small seen islands inside the unseen part count as unseen
+   (``without_small_islands``).
+2. ``fill_unseen_colours``: the unseen vertices get the harmonic interpolation of the seen vertices'
+   colours over the mesh's edges (each unseen vertex the mean of its neighbours, the seen ones
+   fixed), so a plain cube's bottom takes its sides' colour and a marked cube's bottom blends
+   its sides'. An unseen part with no seen vertex around it (an inner shell) keeps its colours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# A vertex is unseen when every camera sees it at more than 63° from its normal (a cosine of 0.45;
+# such a surface shows under half its area's worth of pixels), with its normal smoothed over
+# NORMAL_ROUNDS rings (about 0.1 world units on stage 1's and stage 2's meshes) so that SDS's bumps do
+# not turn a bottom face towards a low camera. Measured on the thirty-third session's default meshes
+# of the 42 plain prompts and the marked cube, with stage 3 run on each (docs/stage3_colour.md):
+# cosine 0.1 counted 15% of the blue cube's off-colour bottom as unseen; 0.3 took stage 3's mean
+# face count after stages 1+2+3 from 268 to 256 and the mean albedo error from 0.1033 to 0.1023;
+# 0.45 to 249 and 0.1006 (the plain cubes 12 faces but the green one's 48).
+MIN_COS = 0.45
+NORMAL_ROUNDS = 5
+# Seen vertices in islands smaller than this share of the mesh's vertices, inside the unseen part,
+# count as unseen: a bump on the cube's bottom that faces a low camera keeps a streak's light blue,
+# which the fill then spreads over the bottom (at a cosine of 0.3 the blue cube kept 46 faces after
+# stage 3 without this rule, 28 with it).
+MIN_SEEN_ISLAND = 0.01
+
+
+@dataclass
+class FilledColours:
+    colours: np.ndarray  # [V, C] float64, the seen vertices' as given
+    seen: np.ndarray  # [V] bool
+    filled: int  # unseen vertices whose colour was interpolated
+
+
+def seen_vertices(vertices: np.ndarray, normals: np.ndarray, camera_positions: np.ndarray, min_cos: float = MIN_COS) -> np.ndarray:
+    """[V] bool: some camera (positions [C, 3]) lies in front of the vertex (vertices [V, 3], unit
+    normals [V, 3]) at a cosine above ``min_cos``. Occlusion is not tested."""
+    v = np.asarray(vertices, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    best = np.full(len(v), -np.inf)
+    for c in np.asarray(camera_positions, dtype=np.float64):  # [3]: C is small, V may be large
+        d = c[None, :] - v  # [V, 3]
+        cos = np.einsum("vk,vk->v", n, d) / np.maximum(np.linalg.norm(d, axis=1), 1e-12)
+        np.maximum(best, cos, out=best)
+    return best > min_cos
+
+
+def edge_adjacency(faces: np.ndarray, n_vertices: int):
+    """[V, V] symmetric 0/1 scipy.sparse CSR matrix of the edges of ``faces`` [F, 3]."""
+    import scipy.sparse as sp
+
+    f = np.asarray(faces, dtype=np.int64)
+    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # [3F, 2]
+    adjacency = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices)).tocsr()
+    return ((adjacency + adjacency.T) > 0).astype(np.float64)
+
+
+def smoothed_normals(normals: np.ndarray, adjacency, rounds: int) -> np.ndarray:
+    """Unit vertex normals [V, 3] averaged with their neighbours' ``rounds`` times (the adjacency of
+    ``edge_adjacency``), so that SDS's bumps do not turn a bottom face towards a low camera."""
+    import scipy.sparse as sp
+
+    n = np.asarray(normals, dtype=np.float64)
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    mean = sp.diags(1.0 / np.maximum(degree, 1.0)) @ (adjacency + sp.identity(adjacency.shape[0]))
+    for _ in range(rounds):
+        n = mean @ n
+        n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return n
+
+
+def without_small_islands(adjacency, seen: np.ndarray, min_share: float) -> np.ndarray:
+    """``seen`` [V] bool without its connected parts (over the adjacency's edges) of fewer than
+    ``min_share`` of the vertices."""
+    import scipy.sparse.csgraph as csgraph
+
+    index = np.flatnonzero(seen)
+    if len(index) == 0:
+        return seen
+    _, label = csgraph.connected_components(adjacency[index][:, index], directed=False)
+    sizes = np.bincount(label)
+    out = np.zeros_like(seen)
+    out[index[sizes[label] >= min_share * len(seen)]] = True
+    return out
+
+
+def fill_unseen_colours(adjacency, colours: np.ndarray, seen: np.ndarray) -> FilledColours:
+    """Harmonic interpolation of the seen vertices' colours into the unseen ones over the mesh's
+    edges (the adjacency of ``edge_adjacency``); colours [V, C]; seen [V] bool. Unseen vertices
+    that no path through unseen vertices joins to a seen one keep their colours."""
+    import scipy.sparse as sp
+    import scipy.sparse.csgraph as csgraph
+    import scipy.sparse.linalg as spla
+
+    colours = np.asarray(colours, dtype=np.float64)
+    seen = np.asarray(seen, dtype=bool)
+    unseen = np.flatnonzero(~seen)
+    if len(unseen) == 0 or not seen.any():
+        return FilledColours(colours.copy(), seen, 0)
+    # Unseen vertices joined (through unseen vertices) to a seen one: the others keep their colours.
+    _, label = csgraph.connected_components(adjacency[unseen][:, unseen], directed=False)
+    touches_seen = np.asarray(adjacency[unseen][:, np.flatnonzero(seen)].sum(axis=1)).ravel() > 0  # [U]
+    fill = unseen[np.isin(label, np.unique(label[touches_seen]))]
+    if len(fill) == 0:
+        return FilledColours(colours.copy(), seen, 0)
+    fixed = np.ones(len(colours), dtype=bool)
+    fixed[fill] = False
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    laplacian = (sp.diags(degree) - adjacency).tocsr()
+    a = laplacian[fill][:, fill].tocsc()  # non-singular: every component touches a fixed vertex
+    b = -(laplacian[fill][:, np.flatnonzero(fixed)] @ colours[fixed])  # [U', C]
+    out = colours.copy()
+    out[fill] = np.asarray(spla.splu(a).solve(np.asarray(b)))
+    return FilledColours(out, seen, int(len(fill)))
+
+
+def fill_unseen_mesh_colours(mesh, camera_positions: np.ndarray, min_cos: float = MIN_COS) -> int:
+    """``fill_unseen_colours`` on a trimesh.Trimesh with vertex colours (RGBA uint8), in place: seen
+    is ``seen_vertices`` with its area-weighted vertex normals smoothed over NORMAL_ROUNDS rings.
+    Returns the number of vertices filled."""
+    adjacency = edge_adjacency(np.asarray(mesh.faces), len(mesh.vertices))
+    normals = smoothed_normals(np.asarray(mesh.vertex_normals), adjacency, NORMAL_ROUNDS)
+    seen = without_small_islands(adjacency, seen_vertices(np.asarray(mesh.vertices), normals, camera_positions, min_cos), MIN_SEEN_ISLAND)
+    result = fill_unseen_colours(adjacency, np.asarray(mesh.visual.vertex_colors, dtype=np.float64), seen)
+    if result.filled:
+        mesh.visual.vertex_colors = np.clip(np.round(result.colours), 0, 255).astype(np.uint8)
+    return result.filled
+
+
+__all__ = ["MIN_COS", "NORMAL_ROUNDS", "MIN_SEEN_ISLAND", "FilledColours", "edge_adjacency", "smoothed_normals", "seen_vertices", "without_small_islands", "fill_unseen_colours",
+           "fill_unseen_mesh_colours"]
