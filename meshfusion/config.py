@@ -175,7 +175,7 @@ class Stage2Config:
     denoise_sigma_normal: float = 0.2
     """How different (|n_i − n_j|) two neighbouring faces' normals may be and still be smoothed together: about 0.2 smooths bumps of up to ~12° and keeps a cube's 90° edges."""
     fill_unseen_colours: bool = True
-    """As stage 1's: the vertices no camera sees get the colour of the seen surface around them. Without it stage 3 splits a plain cube's faces along the streaks of its unseen bottom (74–106 faces instead of 12)."""
+    """As stage 1's: the vertices no camera sees get the colour of the seen surface around them. Without it stage 3 split faces along the colours of the unseen bottoms: over the 43 default prompts of the thirty-third session 268 faces on average after stages 1+2+3 against 232 with it, a pyramid's 98 against 7 (docs/stage3_colour.md)."""
     checkpoint_every: int = 40
     """Checkpoint every N steps (and at the end)."""
 

@@ -9,6 +9,7 @@ from meshfusion.mesh.unseen_colours import (
     fill_unseen_colours,
     fill_unseen_mesh_colours,
     seen_vertices,
+    without_margin,
     without_small_islands,
 )
 
@@ -46,6 +47,15 @@ def test_small_seen_islands_count_as_unseen():
     seen = np.array([True, True, True, True, True, True, True, False, False])  # an island of 1: vertex 6
     assert without_small_islands(adjacency, seen, 2 / 9).tolist() == [True] * 6 + [False] * 3
     assert without_small_islands(adjacency, seen, 1 / 9).tolist() == seen.tolist()
+
+
+def test_the_margin_takes_the_seen_rim_around_the_unseen_part():
+    faces = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4], [3, 5, 4]])  # the strip: 0-1, 2-3, 4-5 in rows
+    adjacency = edge_adjacency(faces, 6)
+    seen = np.array([True, True, True, True, False, False])
+    assert without_margin(adjacency, seen, 0).tolist() == seen.tolist()
+    assert without_margin(adjacency, seen, 1).tolist() == [True, True, False, False, False, False]  # 2, 3 touch 4
+    assert without_margin(adjacency, seen, 2).tolist() == seen.tolist()  # it would take everything
 
 
 def test_coverage_cameras_span_the_sampled_distribution():

@@ -11,8 +11,8 @@ those streaks (a plain cube with 74–106 faces instead of 12).
    ``min_cos`` (cosine between the vertex normal and the direction to the camera). Occlusion is not
    tested, so a vertex hidden behind another part of the mesh counts as seen: the test only ever
    leaves colours as they are where it is unsure. The normals are smoothed first
-   (``smoothed_normals``), and small seen islands inside the unseen part count as unseen
-   (``without_small_islands``).
+   (``smoothed_normals``); small seen islands inside the unseen part count as unseen
+   (``without_small_islands``), and so does a rim a few rings wide around it (``without_margin``).
 2. ``fill_unseen_colours``: the unseen vertices get the harmonic interpolation of the seen vertices'
    colours over the mesh's edges (each unseen vertex the mean of its neighbours, the seen ones
    fixed), so a plain cube's bottom takes its sides' colour and a marked cube's bottom blends
@@ -30,9 +30,9 @@ import numpy as np
 # NORMAL_ROUNDS rings (about 0.1 world units on stage 1's and stage 2's meshes) so that SDS's bumps do
 # not turn a bottom face towards a low camera. Measured on the thirty-third session's default meshes
 # of the 42 plain prompts and the marked cube, with stage 3 run on each (docs/stage3_colour.md):
-# cosine 0.1 counted 15% of the blue cube's off-colour bottom as unseen; 0.3 took stage 3's mean
-# face count after stages 1+2+3 from 268 to 256 and the mean albedo error from 0.1033 to 0.1023;
-# 0.45 to 249 and 0.1006 (the plain cubes 12 faces but the green one's 48).
+# cosine 0.1 counted 15% of the blue cube's off-colour bottom as unseen; after stages 1+2+3 the mean
+# face count went 268 → 256 / 249 and the mean albedo error 0.1033 → 0.1023 / 0.1006 at 0.3 / 0.45,
+# and 232 and 0.0957 at 0.45 with the MARGIN_ROUNDS rim.
 MIN_COS = 0.45
 NORMAL_ROUNDS = 5
 # Seen vertices in islands smaller than this share of the mesh's vertices, inside the unseen part,
@@ -40,6 +40,10 @@ NORMAL_ROUNDS = 5
 # which the fill then spreads over the bottom (at a cosine of 0.3 the blue cube kept 46 faces after
 # stage 3 without this rule, 28 with it).
 MIN_SEEN_ISLAND = 0.01
+# The seen rim around the unseen part, this many rings wide, is filled too: the low cameras see it
+# only at grazing angles, and its colour was off like the unseen part's (the default pyramids'
+# lower side edges pale, so their bases came out pale, and stage 3 split faces along them).
+MARGIN_ROUNDS = 3
 
 
 @dataclass
@@ -101,6 +105,15 @@ def without_small_islands(adjacency, seen: np.ndarray, min_share: float) -> np.n
     return out
 
 
+def without_margin(adjacency, seen: np.ndarray, rounds: int) -> np.ndarray:
+    """``seen`` [V] bool less the seen vertices within ``rounds`` edges of an unseen one (``seen`` as
+    it is when that would leave nothing seen)."""
+    unseen = ~seen
+    for _ in range(rounds):
+        unseen = unseen | (adjacency @ unseen.astype(np.float64) > 0)
+    return seen if unseen.all() else ~unseen
+
+
 def fill_unseen_colours(adjacency, colours: np.ndarray, seen: np.ndarray) -> FilledColours:
     """Harmonic interpolation of the seen vertices' colours into the unseen ones over the mesh's
     edges (the adjacency of ``edge_adjacency``); colours [V, C]; seen [V] bool. Unseen vertices
@@ -138,11 +151,13 @@ def fill_unseen_mesh_colours(mesh, camera_positions: np.ndarray, min_cos: float 
     adjacency = edge_adjacency(np.asarray(mesh.faces), len(mesh.vertices))
     normals = smoothed_normals(np.asarray(mesh.vertex_normals), adjacency, NORMAL_ROUNDS)
     seen = without_small_islands(adjacency, seen_vertices(np.asarray(mesh.vertices), normals, camera_positions, min_cos), MIN_SEEN_ISLAND)
+    seen = without_margin(adjacency, seen, MARGIN_ROUNDS)
     result = fill_unseen_colours(adjacency, np.asarray(mesh.visual.vertex_colors, dtype=np.float64), seen)
     if result.filled:
         mesh.visual.vertex_colors = np.clip(np.round(result.colours), 0, 255).astype(np.uint8)
     return result.filled
 
 
-__all__ = ["MIN_COS", "NORMAL_ROUNDS", "MIN_SEEN_ISLAND", "FilledColours", "edge_adjacency", "smoothed_normals", "seen_vertices", "without_small_islands", "fill_unseen_colours",
+__all__ = ["MIN_COS", "NORMAL_ROUNDS", "MIN_SEEN_ISLAND", "FilledColours", "edge_adjacency", "smoothed_normals", "seen_vertices", "without_small_islands", "without_margin",
+           "fill_unseen_colours",
            "fill_unseen_mesh_colours"]
