@@ -133,12 +133,15 @@ def trilinear_corners(ux: torch.Tensor, uy: torch.Tensor, uz: torch.Tensor, dims
     with torch.no_grad():
         frac, low = [], []
         for u, size in ((ux, w), (uy, h), (uz, d)):
-            u = u.clamp(0.0, size - 1)
-            i0 = u.floor().clamp_(max=max(size - 2, 0))  # the cell's low corner
-            frac.append(u - i0)
+            f = u.clamp(0.0, size - 1)  # a new tensor, so the in-place steps below leave u alone
+            i0 = f.floor().clamp_(max=max(size - 2, 0))  # the cell's low corner
+            frac.append(f.sub_(i0))
             low.append(i0)
-        lx, ly, lz = (i.long() for i in low)  # integer arithmetic: float32 is exact only up to 2^24
-        base = lx + w * (ly + h * lz)  # [K] flat index of the low corner
+        if d * h * w <= 2**24:  # every flat index is exact in float32: one conversion instead of three
+            base = low[2].mul_(h).add_(low[1]).mul_(w).add_(low[0]).long()  # [K] flat index of the low corner
+        else:
+            lx, ly, lz = (i.long() for i in low)
+            base = lx + w * (ly + h * lz)
         offsets = torch.tensor([dx + w * (dy + h * dz) for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)],
                                dtype=torch.long, device=base.device)
         index = base[None, :] + offsets[:, None]  # [8, K]

@@ -131,7 +131,10 @@ def _segment_cumsum(x: torch.Tensor, segment: torch.Tensor, exclusive: bool = Fa
 
 
 def _subset(mask: torch.Tensor, total: int) -> torch.Tensor | None:
-    """The indices [K] where ``mask`` [total] is true, or None when it is true everywhere."""
+    """The indices [K] where ``mask`` [total] is true, or None when it is true everywhere (checked
+    first: ``all`` costs a twentieth of ``nonzero``, and in the first steps of stage 1 every mask is full)."""
+    if mask.shape[0] == total and bool(mask.all()):
+        return None
     index = mask.nonzero().squeeze(1)
     return None if index.shape[0] == total else index
 
@@ -194,7 +197,8 @@ def render_rays(
     grad_on = torch.is_grad_enabled() and field.density.requires_grad
     sigma = field.activate(gather_corners(field.density, corners)[0])  # [K0]
     evaluated = None  # [K] the samples kept of the K0, when early termination drops some
-    if early_stop > 0 and grad_on and idx.numel() > 0:
+    early_stop_ran = early_stop > 0 and grad_on and idx.numel() > 0
+    if early_stop_ran:
         # Drop the samples behind the point where the transmittance < early_stop.
         with torch.no_grad():
             ray0 = torch.div(idx, s, rounding_mode="floor")
@@ -203,7 +207,7 @@ def render_rays(
         if evaluated is not None:
             idx, sigma = idx.index_select(0, evaluated), sigma.index_select(0, evaluated)
 
-    ray_k = torch.div(idx, s, rounding_mode="floor")  # [K] hit-ray of each sample
+    ray_k = ray0 if early_stop_ran and evaluated is None else torch.div(idx, s, rounding_mode="floor")  # [K] hit-ray of each sample
     tau = sigma * delta.index_select(0, ray_k)  # [K] optical depth of each sample
     before = _optical_depth_before(tau, idx, ray_k, nh, s)  # [K] optical depth in front of each sample
     w_k = torch.exp(-before) - torch.exp(-(before + tau))  # [K] NeRF eq. 3 as T_i − T_{i+1}
