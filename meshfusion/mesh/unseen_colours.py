@@ -145,9 +145,10 @@ def fill_unseen_colours(adjacency, colours: np.ndarray, seen: np.ndarray) -> Fil
 
 
 def fill_unseen_mesh_colours(mesh, camera_positions: np.ndarray, min_cos: float = MIN_COS) -> int:
-    """``fill_unseen_colours`` on a trimesh.Trimesh with vertex colours (RGBA uint8), in place: seen
-    is ``seen_vertices`` with its area-weighted vertex normals smoothed over NORMAL_ROUNDS rings.
-    Returns the number of vertices filled."""
+    """``fill_unseen_colours`` on a trimesh.Trimesh with vertex colours (RGBA uint8), in place. Seen
+    is ``seen_vertices`` with the area-weighted vertex normals smoothed over NORMAL_ROUNDS rings,
+    less the seen islands under MIN_SEEN_ISLAND of the vertices and the MARGIN_ROUNDS rim around the
+    unseen part. Returns the number of vertices filled."""
     adjacency = edge_adjacency(np.asarray(mesh.faces), len(mesh.vertices))
     normals = smoothed_normals(np.asarray(mesh.vertex_normals), adjacency, NORMAL_ROUNDS)
     seen = without_small_islands(adjacency, seen_vertices(np.asarray(mesh.vertices), normals, camera_positions, min_cos), MIN_SEEN_ISLAND)
