@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from meshfusion.cameras import ELEVATION_RANGE_DEG, coverage_cameras
+from meshfusion.mesh.planar import vertex_adjacency as edge_adjacency
 from meshfusion.mesh.unseen_colours import (
-    edge_adjacency,
     fill_unseen_colours,
     fill_unseen_mesh_colours,
     seen_vertices,

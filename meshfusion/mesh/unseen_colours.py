@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshfusion.mesh.planar import vertex_adjacency
+
 # A vertex is unseen when every camera sees it at more than 63° from its normal (a cosine of 0.45;
 # such a surface shows under half its area's worth of pixels), with its normal smoothed over
 # NORMAL_ROUNDS rings (about 0.1 world units on stage 1's and stage 2's meshes) so that SDS's bumps do
@@ -66,19 +68,10 @@ def seen_vertices(vertices: np.ndarray, normals: np.ndarray, camera_positions: n
     return best > min_cos
 
 
-def edge_adjacency(faces: np.ndarray, n_vertices: int):
-    """[V, V] symmetric 0/1 scipy.sparse CSR matrix of the edges of ``faces`` [F, 3]."""
-    import scipy.sparse as sp
-
-    f = np.asarray(faces, dtype=np.int64)
-    edges = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])  # [3F, 2]
-    adjacency = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices)).tocsr()
-    return ((adjacency + adjacency.T) > 0).astype(np.float64)
-
-
 def smoothed_normals(normals: np.ndarray, adjacency, rounds: int) -> np.ndarray:
-    """Unit vertex normals [V, 3] averaged with their neighbours' ``rounds`` times (the adjacency of
-    ``edge_adjacency``), so that SDS's bumps do not turn a bottom face towards a low camera."""
+    """Unit vertex normals [V, 3] averaged with their neighbours' ``rounds`` times (``adjacency`` from
+    ``meshfusion.mesh.planar.vertex_adjacency``), so that SDS's bumps do not turn a bottom face
+    towards a low camera."""
     import scipy.sparse as sp
 
     n = np.asarray(normals, dtype=np.float64)
@@ -116,8 +109,8 @@ def without_margin(adjacency, seen: np.ndarray, rounds: int) -> np.ndarray:
 
 def fill_unseen_colours(adjacency, colours: np.ndarray, seen: np.ndarray) -> FilledColours:
     """Harmonic interpolation of the seen vertices' colours into the unseen ones over the mesh's
-    edges (the adjacency of ``edge_adjacency``); colours [V, C]; seen [V] bool. Unseen vertices
-    that no path through unseen vertices joins to a seen one keep their colours."""
+    edges (``adjacency`` from ``meshfusion.mesh.planar.vertex_adjacency``); colours [V, C]; seen [V]
+    bool. Unseen vertices that no path through unseen vertices joins to a seen one keep their colours."""
     import scipy.sparse as sp
     import scipy.sparse.csgraph as csgraph
     import scipy.sparse.linalg as spla
@@ -128,17 +121,18 @@ def fill_unseen_colours(adjacency, colours: np.ndarray, seen: np.ndarray) -> Fil
     if len(unseen) == 0 or not seen.any():
         return FilledColours(colours.copy(), seen, 0)
     # Unseen vertices joined (through unseen vertices) to a seen one: the others keep their colours.
-    _, label = csgraph.connected_components(adjacency[unseen][:, unseen], directed=False)
-    touches_seen = np.asarray(adjacency[unseen][:, np.flatnonzero(seen)].sum(axis=1)).ravel() > 0  # [U]
+    from_unseen = adjacency[unseen]  # [U, V]
+    _, label = csgraph.connected_components(from_unseen[:, unseen], directed=False)
+    touches_seen = np.asarray(from_unseen[:, np.flatnonzero(seen)].sum(axis=1)).ravel() > 0  # [U]
     fill = unseen[np.isin(label, np.unique(label[touches_seen]))]
     if len(fill) == 0:
         return FilledColours(colours.copy(), seen, 0)
     fixed = np.ones(len(colours), dtype=bool)
     fixed[fill] = False
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    laplacian = (sp.diags(degree) - adjacency).tocsr()
-    a = laplacian[fill][:, fill].tocsc()  # non-singular: every component touches a fixed vertex
-    b = -(laplacian[fill][:, np.flatnonzero(fixed)] @ colours[fixed])  # [U', C]
+    rows = (sp.diags(degree) - adjacency).tocsr()[fill]  # the graph Laplacian's rows of the filled vertices
+    a = rows[:, fill].tocsc()  # non-singular: every component touches a fixed vertex
+    b = -(rows[:, np.flatnonzero(fixed)] @ colours[fixed])  # [U', C]
     out = colours.copy()
     out[fill] = np.asarray(spla.splu(a).solve(np.asarray(b)))
     return FilledColours(out, seen, int(len(fill)))
@@ -149,7 +143,7 @@ def fill_unseen_mesh_colours(mesh, camera_positions: np.ndarray, min_cos: float 
     is ``seen_vertices`` with the area-weighted vertex normals smoothed over NORMAL_ROUNDS rings,
     less the seen islands under MIN_SEEN_ISLAND of the vertices and the MARGIN_ROUNDS rim around the
     unseen part. Returns the number of vertices filled."""
-    adjacency = edge_adjacency(np.asarray(mesh.faces), len(mesh.vertices))
+    adjacency = vertex_adjacency(np.asarray(mesh.faces, dtype=np.int64), len(mesh.vertices))
     normals = smoothed_normals(np.asarray(mesh.vertex_normals), adjacency, NORMAL_ROUNDS)
     seen = without_small_islands(adjacency, seen_vertices(np.asarray(mesh.vertices), normals, camera_positions, min_cos), MIN_SEEN_ISLAND)
     seen = without_margin(adjacency, seen, MARGIN_ROUNDS)
@@ -159,6 +153,16 @@ def fill_unseen_mesh_colours(mesh, camera_positions: np.ndarray, min_cos: float 
     return result.filled
 
 
-__all__ = ["MIN_COS", "NORMAL_ROUNDS", "MIN_SEEN_ISLAND", "FilledColours", "edge_adjacency", "smoothed_normals", "seen_vertices", "without_small_islands", "without_margin",
-           "fill_unseen_colours",
-           "fill_unseen_mesh_colours"]
+__all__ = [
+    "MIN_COS",
+    "NORMAL_ROUNDS",
+    "MIN_SEEN_ISLAND",
+    "MARGIN_ROUNDS",
+    "FilledColours",
+    "smoothed_normals",
+    "seen_vertices",
+    "without_small_islands",
+    "without_margin",
+    "fill_unseen_colours",
+    "fill_unseen_mesh_colours",
+]
