@@ -412,3 +412,37 @@ def test_a_tight_bound_still_closes_a_bumpy_cube_within_one_percent():
     closed = clean_mesh(m, max_error=0.001, planar=PlanarSettings())
     assert closed.report["polyhedron"]["accepted"] and len(closed.mesh.faces) == 12
     assert 0.001 < closed.report["polyhedron"]["mean_distance_relative"] <= 0.01
+
+
+def _pyramid_flat_sides(planes: np.ndarray):
+    """A CleanResult of the polyhedron of `planes` (its corners kept apart), subdivided, and FlatSides
+    with those planes: each face belongs to the plane whose normal it shares."""
+    from meshfusion.mesh.pipeline import CleanResult, FlatSides
+
+    v, f = polyhedron_of_planes(planes, np.zeros(3), merge=1e-9)
+    v, f = trimesh.remesh.subdivide_to_size(v, f, 0.05)
+    mesh = trimesh.Trimesh(v, f, process=True)
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    region = (mesh.face_normals @ planes[:, :3].T).argmax(axis=1)
+    sides = FlatSides(v, f, float(np.linalg.norm(mesh.extents)), region, planes, {}, None)
+    return CleanResult(mesh=mesh, cleaned=mesh), sides
+
+
+def test_polyhedron_merges_a_short_ridge_at_the_apex_where_that_stays_near_the_mesh():
+    """Four side planes that miss one apex by a ridge of 0.017 (1.2% of the diagonal, as the
+    thirty-fifth session's yellow pyramid had): over the 1% merge of max_error, so the corner merge
+    (3%) closes it into the 6-triangle pyramid, which is within the bounds. Where the bounds are too
+    tight for the merged apex, the ridge stays."""
+    from meshfusion.mesh.pipeline import polyhedron_of_flat_sides
+
+    planes = _pyramid_planes(0.015)
+    ridge = polyhedron_of_planes(planes, np.zeros(3), merge=0.01 * 1.386)
+    assert len(ridge[0]) == 6  # the merge of max_error keeps the ridge's two ends
+    first, sides = _pyramid_flat_sides(planes)
+    poly, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.1, max_faces=None)
+    assert report["accepted"] and len(poly.vertices) == 5 and len(poly.faces) == 6
+    apex = np.asarray(poly.vertices)[np.asarray(poly.vertices)[:, 1].argmax()]
+    np.testing.assert_allclose(apex, [0.0084, 0.4084, 0.0], atol=2e-4)  # nearest to the four side planes
+    assert apex[1] > ridge[0][:, 1].max()  # above the ridge, where the mean of its two ends would be
+    poly, report = polyhedron_of_flat_sides(first, sides, max_error=0.01, max_distance=0.004, max_faces=None)
+    assert report["accepted"] and len(poly.vertices) == 6  # the merged apex is 0.008 of the diagonal off

@@ -48,6 +48,11 @@ class PlanarSettings:
 # box's sides further than that from their planes on average, so a tighter simplification bound
 # (the quality preset's 0.3%) refused every box and its cube kept 712 faces (docs/stage3_flatten.md).
 POLYHEDRON_MIN_ERROR = 0.01
+# Corners of the polyhedron closer than this fraction of the diagonal are first tried merged into
+# one: four planes of a pyramid's sides seldom meet at one point, and at the error bound's 1% the
+# apex could stay a short ridge (1.2% of the diagonal on the thirty-fifth session's yellow pyramid).
+# The merged polyhedron is kept only where it is within the same bounds of the mesh.
+POLYHEDRON_CORNER_MERGE = 0.03
 POLYHEDRON_SAMPLES = 20000  # surface samples per direction when a polyhedron is measured against the dense mesh
 SHORT_EDGE = 1e-4  # edges of the flattened mesh shorter than this fraction of the diagonal are collapsed
 # Colour boundaries (meshfusion.mesh.colour_fit): faces whose fitted colour misses the cleaned mesh's
@@ -282,12 +287,20 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     diag = max(sides.diag, 1e-30)
 
     def measured(planes: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], float, float] | None:
-        closed = pl.polyhedron_of_planes(planes, inside, max_error * sides.diag)
-        if closed is None:
-            return None
-        to_poly = one_sided_distances((sides.vertices, sides.faces), closed, n=POLYHEDRON_SAMPLES)
-        to_dense = one_sided_distances(closed, (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
-        return closed, float(0.5 * (to_poly.mean() + to_dense.mean()) / diag), float(max(to_poly.max(), to_dense.max()) / diag)
+        """The polyhedron of `planes` and its mean and largest distance to the mesh: with the corners
+        within POLYHEDRON_CORNER_MERGE merged where that one is near enough, else within max_error."""
+        trial, corners = None, None
+        for merge in (max(POLYHEDRON_CORNER_MERGE, max_error), max_error):
+            closed = pl.polyhedron_of_planes(planes, inside, merge * sides.diag)
+            if closed is None or (corners is not None and len(closed[0]) == corners):
+                continue  # the finer merge gives the same polyhedron as the coarser one
+            to_poly = one_sided_distances((sides.vertices, sides.faces), closed, n=POLYHEDRON_SAMPLES)
+            to_dense = one_sided_distances(closed, (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
+            trial = closed, float(0.5 * (to_poly.mean() + to_dense.mean()) / diag), float(max(to_poly.max(), to_dense.max()) / diag)
+            if near_enough(trial):
+                break
+            corners = len(closed[0])
+        return trial
 
     def near_enough(trial) -> bool:
         return trial[1] <= max_error and trial[2] <= max_distance

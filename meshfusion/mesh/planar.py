@@ -19,6 +19,7 @@ when it lies within the error bound of the mesh.
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -485,11 +486,10 @@ def polyhedron_of_planes(planes: np.ndarray, inside: np.ndarray, merge: float) -
     no volume, or ``inside`` [3] is not strictly inside every plane.
 
     Its corners are the points where three planes meet that lie inside all the others. Corners
-    closer than ``merge`` are merged into their mean, where several planes nearly meet at one
-    point, so that no sliver faces are left there. Boundedness: with a large box added to the
-    planes, no corner may lie on the box."""
-    import itertools
-
+    closer than ``merge`` are merged into one, where several planes nearly meet at one point, so
+    that no sliver faces are left there: the point nearest to all their planes (least squares),
+    or their mean where those planes do not pin a point down. Boundedness: with a large box added
+    to the planes, no corner may lie on the box."""
     import trimesh
 
     n, d = planes[:, :3], planes[:, 3]
@@ -499,7 +499,7 @@ def polyhedron_of_planes(planes: np.ndarray, inside: np.ndarray, merge: float) -
     box = np.concatenate([np.eye(3), -np.eye(3)])
     normals = np.concatenate([n, box])
     offsets = np.concatenate([d, far + box @ inside])
-    corners = []
+    corners, corner_planes = [], []
     for ijk in itertools.combinations(range(len(normals)), 3):
         a = normals[list(ijk)]
         if abs(np.linalg.det(a)) < 1e-9:
@@ -507,26 +507,41 @@ def polyhedron_of_planes(planes: np.ndarray, inside: np.ndarray, merge: float) -
         x = np.linalg.solve(a, offsets[list(ijk)])
         if np.all(normals @ x <= offsets + 1e-9 * far):
             corners.append(x)
+            corner_planes.append(ijk)
     if len(corners) < 4:
         return None
     corners = np.asarray(corners)
     if np.any(np.abs(corners - inside).max(axis=1) > 0.5 * far):
         return None  # a corner on the box: the planes leave the polyhedron open in some direction
-    merged: list[list[np.ndarray]] = []
-    for x in corners:
+    merged: list[list[int]] = []  # indices into corners
+    for i, x in enumerate(corners):
         for group in merged:
-            if np.linalg.norm(x - np.mean(group, axis=0)) < merge:
-                group.append(x)
+            if np.linalg.norm(x - corners[group].mean(axis=0)) < merge:
+                group.append(i)
                 break
         else:
-            merged.append([x])
-    points = np.asarray([np.mean(group, axis=0) for group in merged])
+            merged.append([i])
+    points = np.asarray([_merged_corner(corners[g], normals, offsets, [corner_planes[i] for i in g]) for g in merged])
     if len(points) < 4:
         return None
     hull = trimesh.convex.convex_hull(points)
     if not hull.is_volume:
         return None
     return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)
+
+
+def _merged_corner(corners: np.ndarray, normals: np.ndarray, offsets: np.ndarray, triples: list[tuple[int, int, int]]) -> np.ndarray:
+    """One point for corners [K, 3] that are merged: the least-squares point of the planes that meet
+    at them (each corner's three), or their mean where those planes leave it loose along some
+    direction (the smallest singular value under 1% of the largest)."""
+    if len(corners) == 1:
+        return corners[0]
+    planes = sorted(set(itertools.chain.from_iterable(triples)))
+    a, b = normals[planes], offsets[planes]
+    singular = np.linalg.svd(a, compute_uv=False)
+    if singular[-1] < 0.01 * singular[0]:
+        return corners.mean(axis=0)
+    return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
 def _plane_of_faces(vertices: np.ndarray, faces: np.ndarray, chosen: np.ndarray, min_alignment: float) -> np.ndarray | None:
