@@ -353,17 +353,21 @@ def test_clean_mesh_closes_a_pyramid_whose_sides_bow_out_with_the_looser_bound()
     assert np.linalg.norm(np.asarray(loose.mesh.vertices) - apex, axis=1).min() < 0.03
 
 
-def _cube_flat_sides(planes: np.ndarray, least_squares_planes: np.ndarray | None = None):
-    """A CleanResult of the unit cube (its own cleaned mesh) and FlatSides with the given planes: a face
+def _flat_sides_of(mesh: trimesh.Trimesh, planes: np.ndarray, least_squares_planes: np.ndarray | None = None):
+    """A CleanResult of `mesh` (its own cleaned mesh) and FlatSides with the given planes: a face
     belongs to the plane whose normal it shares, to none (-1) where no plane has its normal."""
     from meshfusion.mesh.pipeline import CleanResult, FlatSides
 
-    cube = _cube(2)
-    v, f = np.asarray(cube.vertices, dtype=np.float64), np.asarray(cube.faces, dtype=np.int64)
-    agree = cube.face_normals @ planes[:, :3].T  # [F, R]
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    agree = mesh.face_normals @ planes[:, :3].T  # [F, R]
     region = np.where(agree.max(axis=1) > 0.999, agree.argmax(axis=1), -1)
-    sides = FlatSides(v, f, float(np.linalg.norm(cube.extents)), region, planes, {}, least_squares_planes)
-    return CleanResult(mesh=cube, cleaned=cube), sides
+    sides = FlatSides(v, f, float(np.linalg.norm(mesh.extents)), region, planes, {}, least_squares_planes)
+    return CleanResult(mesh=mesh, cleaned=mesh), sides
+
+
+def _cube_flat_sides(planes: np.ndarray, least_squares_planes: np.ndarray | None = None):
+    """The unit cube's CleanResult and FlatSides with the given planes (see _flat_sides_of)."""
+    return _flat_sides_of(_cube(2), planes, least_squares_planes)
 
 
 def test_polyhedron_falls_back_to_least_squares_planes_where_the_settled_bottom_cuts_the_box():
@@ -415,17 +419,10 @@ def test_a_tight_bound_still_closes_a_bumpy_cube_within_one_percent():
 
 
 def _pyramid_flat_sides(planes: np.ndarray):
-    """A CleanResult of the polyhedron of `planes` (its corners kept apart), subdivided, and FlatSides
-    with those planes: each face belongs to the plane whose normal it shares."""
-    from meshfusion.mesh.pipeline import CleanResult, FlatSides
-
+    """The polyhedron of `planes` (its corners kept apart), subdivided, as a CleanResult, and FlatSides
+    with those planes (see _flat_sides_of)."""
     v, f = polyhedron_of_planes(planes, np.zeros(3), merge=1e-9)
-    v, f = trimesh.remesh.subdivide_to_size(v, f, 0.05)
-    mesh = trimesh.Trimesh(v, f, process=True)
-    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
-    region = (mesh.face_normals @ planes[:, :3].T).argmax(axis=1)
-    sides = FlatSides(v, f, float(np.linalg.norm(mesh.extents)), region, planes, {}, None)
-    return CleanResult(mesh=mesh, cleaned=mesh), sides
+    return _flat_sides_of(trimesh.Trimesh(*trimesh.remesh.subdivide_to_size(v, f, 0.05), process=True), planes)
 
 
 def test_polyhedron_merges_a_short_ridge_at_the_apex_where_that_stays_near_the_mesh():

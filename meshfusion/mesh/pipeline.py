@@ -286,21 +286,24 @@ def polyhedron_of_flat_sides(first: CleanResult, sides: FlatSides, max_error: fl
     inside = np.asarray(cleaned.center_mass if cleaned.is_volume else sides.vertices.mean(axis=0), dtype=np.float64)
     diag = max(sides.diag, 1e-30)
 
+    def with_distances(closed: tuple[np.ndarray, np.ndarray]) -> tuple[tuple[np.ndarray, np.ndarray], float, float]:
+        """A polyhedron and its mean and largest distance to the mesh (fractions of the diagonal)."""
+        to_poly = one_sided_distances((sides.vertices, sides.faces), closed, n=POLYHEDRON_SAMPLES)
+        to_dense = one_sided_distances(closed, (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
+        return closed, float(0.5 * (to_poly.mean() + to_dense.mean()) / diag), float(max(to_poly.max(), to_dense.max()) / diag)
+
     def measured(planes: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], float, float] | None:
-        """The polyhedron of `planes` and its mean and largest distance to the mesh: with the corners
-        within POLYHEDRON_CORNER_MERGE merged where that one is near enough, else within max_error."""
-        trial, corners = None, None
-        for merge in (max(POLYHEDRON_CORNER_MERGE, max_error), max_error):
-            closed = pl.polyhedron_of_planes(planes, inside, merge * sides.diag)
-            if closed is None or (corners is not None and len(closed[0]) == corners):
-                continue  # the finer merge gives the same polyhedron as the coarser one
-            to_poly = one_sided_distances((sides.vertices, sides.faces), closed, n=POLYHEDRON_SAMPLES)
-            to_dense = one_sided_distances(closed, (sides.vertices, sides.faces), n=POLYHEDRON_SAMPLES)
-            trial = closed, float(0.5 * (to_poly.mean() + to_dense.mean()) / diag), float(max(to_poly.max(), to_dense.max()) / diag)
-            if near_enough(trial):
-                break
-            corners = len(closed[0])
-        return trial
+        """The polyhedron of `planes` with its distances: its corners within POLYHEDRON_CORNER_MERGE
+        merged where that one is near enough, else those within max_error (the same polyhedron
+        where that merges no fewer corners)."""
+        coarse = pl.polyhedron_of_planes(planes, inside, max(POLYHEDRON_CORNER_MERGE, max_error) * sides.diag)
+        trial = with_distances(coarse) if coarse is not None else None
+        if trial is not None and near_enough(trial):
+            return trial
+        fine = pl.polyhedron_of_planes(planes, inside, max_error * sides.diag)
+        if fine is None or (coarse is not None and len(fine[0]) == len(coarse[0])):
+            return trial
+        return with_distances(fine)
 
     def near_enough(trial) -> bool:
         return trial[1] <= max_error and trial[2] <= max_distance
