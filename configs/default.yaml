@@ -4,8 +4,9 @@
 # Stage 1: 1000 SDS steps of 4 cameras from a light blob (2), which lets a torus's hole open; the
 # first 30% of the steps have dark backgrounds, so that white objects stand out while their
 # shape forms (docs/stage1_experiments.md). With the second toy prior 1000 steps beat 600 and 1500.
-# Its guidance scale anneals from 20 to 7.5 over the run (the dataclass default since the
-# thirty-third session; fast keeps 20).
+# Its guidance scale anneals from 10 to 2 over the run (the dataclass default since the
+# thirty-sixth session, 20 -> 7.5 before: guidance biases the shape, bench/bench_sds_bias.py; fast
+# keeps a constant 20).
 seed: 0
 device: cpu
 prior: toy

@@ -8,8 +8,9 @@ stage1:
   blob_density: 5.0
   dark_background_fraction: 0.0
   checkpoint_every: 50
-  # A constant guidance scale: default anneals it to 7.5 (since the thirty-third session), which was
-  # not measured for fast's 150 steps and which its stability baseline does not use.
+  # A constant guidance scale of 20: default anneals 10 -> 2 (since the thirty-sixth session), which
+  # was not measured for fast's 150 steps and which its stability baseline does not use.
+  guidance_scale: 20.0
   guidance_scale_final: null
 # Stage 2: 60 steps on a 24³ grid, at half default's learning rate with 10 smoothing iterations: at
 # default's 0.08 with 20 the 9 bench prompts came out at 0.0276 against 0.0299, but stage 2 left small

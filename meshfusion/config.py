@@ -54,14 +54,17 @@ class Stage1Config:
     """Adam learning rate of the voxel grids (decays to lr_final_ratio · lr)."""
     lr_final_ratio: float = 0.2
     """The learning rate at the last step, as a fraction of lr (exponential decay)."""
-    guidance_scale: float = 20.0
-    """Classifier-free guidance scale of the SDS gradient (at the first step)."""
-    guidance_scale_final: float | None = 7.5
+    guidance_scale: float = 10.0
+    """Classifier-free guidance scale of the SDS gradient (at the first step). 10 since the
+    thirty-sixth session (20 before): guidance pulls the true shape away from itself, about in
+    proportion to (g - 1) (bench/bench_sds_bias.py: cones lower and taller, spheres smaller), and
+    the shape is set in the early steps; at 1 from the first step nothing forms."""
+    guidance_scale_final: float | None = 2.0
     """Guidance scale at the last step, reached by linear annealing from guidance_scale (null: constant).
-    7.5 since the thirty-third session: over the 42 plain prompts (default, seed 0) stage 1's mean
-    Chamfer-L1 went 0.0212 -> 0.0205, better on 35, and successes 31 -> 32; the pyramids kept genus 0
-    (with the old mesh level three grew handles). The fast preset keeps a constant 20 (not measured
-    with annealing) (docs/stage1_experiments.md)."""
+    10 -> 2 since the thirty-sixth session (20 -> 7.5 before): over the 42 plain prompts (default,
+    seed 0) stage 1's mean Chamfer-L1 0.0205 -> 0.0195 and successes 32 -> 34 (the white torus keeps
+    its hole); cubes and pyramids are all sharp after stage 3 (docs/stage1_experiments.md). The fast
+    preset keeps a constant 20 (not measured with annealing)."""
     t_min: float = 0.2
     """Lower end of the diffusion time range t ~ U(t_min, t_max) (fractions of the 1000 steps)."""
     t_max: float = 0.98

@@ -54,9 +54,10 @@ def test_presets():
     # stage 2's time range: fast keeps the wider one it was measured best with, quality inherits default's
     assert (fast.stage2.t_max, fast.stage2.t_max_final) == (fast_yaml["stage2"]["t_max"], fast_yaml["stage2"]["t_max_final"])
     assert fast.stage2.t_max > default.stage2.t_max and quality.stage2.t_max == default.stage2.t_max
-    # stage 1's guidance: default and quality anneal 20 -> 7.5, fast keeps a constant 20
-    assert default.stage1.guidance_scale_final == quality.stage1.guidance_scale_final == 7.5
-    assert fast_yaml["stage1"]["guidance_scale_final"] is None and fast.stage1.guidance_scale_final is None
+    # stage 1's guidance: default and quality anneal 10 -> 2, fast keeps a constant 20
+    assert (default.stage1.guidance_scale, default.stage1.guidance_scale_final) == (10.0, 2.0)
+    assert (quality.stage1.guidance_scale, quality.stage1.guidance_scale_final) == (10.0, 2.0)
+    assert (fast.stage1.guidance_scale, fast.stage1.guidance_scale_final) == (20.0, None)
 
     def work(c):  # renders per stage, and tets
         return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)
