@@ -29,11 +29,12 @@ import torch
 
 import torch._dynamo  # noqa: F401  (torch before the EGL context: see meshfusion/toyworld/renderer.py)
 from meshfusion.cameras import background_greys, light_directions, sample_cameras
+from meshfusion.config import Stage2Config
 from meshfusion.geometry.surface_losses import vertex_normals
 from meshfusion.priors.toy import ToyPrior
 from meshfusion.render.soft_rasterizer import SoftRasterSettings, soft_rasterize
 from meshfusion.toyworld.shapes import ground_truth_mesh
-from meshfusion.toyworld.world import ALBEDO, SHAPES
+from meshfusion.toyworld.world import ALBEDO, SHAPES, ToyPrompt
 
 VIEWS = 16
 
@@ -46,7 +47,9 @@ def sds_pull(prior: ToyPrior, prompt: str, colour: str, guidance: float, t_range
     faces = torch.tensor(np.asarray(gt.faces), dtype=torch.int64)  # [F, 3]
     albedo = torch.tensor(ALBEDO[colour])
     gen = torch.Generator().manual_seed(seed)
-    settings = SoftRasterSettings(image_size=64, sigma=3e-6, gamma=1e-4, cull_backfaces=True)
+    stage2 = Stage2Config()  # stage 2's render at the end of its blur schedule
+    settings = SoftRasterSettings(image_size=stage2.resolution, sigma=stage2.sigma_end, gamma=1e-4, cull_backfaces=True,
+                                  silhouette=stage2.silhouette)
     rows = []
     for _ in range(batches):
         ty = torch.zeros((), requires_grad=True)
@@ -88,8 +91,7 @@ def main() -> None:
     print("|---|---|---|---|---|")
     t0 = time.perf_counter()
     for shape in args.shapes.split(","):
-        article = "an" if args.colour[0] in "aeiou" else "a"
-        prompt = f"{article} {args.colour} {shape}"
+        prompt = ToyPrompt(shape, args.colour).caption()
         for g in guidances:
             m, se = sds_pull(prior, prompt, args.colour, g, (args.t_min, args.t_max), args.batches, args.seed)
             print(f"| {shape} | {g:g} | " + " | ".join(f"{a:+.1f} ± {b:.1f}" for a, b in zip(m, se)) + " |", flush=True)
