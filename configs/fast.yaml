@@ -25,6 +25,9 @@ stage2:
   grad_smoothing: 10
   t_max: 0.6
   t_max_final: 0.3
+  # Guidance 7.5: default's 3 (since the thirty-seventh session) was measured on default's stage-1
+  # folders only, and fast's stability baseline uses 7.5.
+  guidance_scale: 7.5
 # Stage 3: a 2% bound, in line with fast's coarser stage 1 (a few hundred faces per object).
 stage3:
   max_error: 0.02

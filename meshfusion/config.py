@@ -143,8 +143,13 @@ class Stage2Config:
     """Optimizer of the SDF and vertex offsets: "adam", or "uniform_adam" (one step size per tensor, meshfusion.optim)."""
     colour_lr: float = 0.02
     """Adam learning rate of the colour field."""
-    guidance_scale: float = 7.5
-    """Classifier-free guidance scale of the SDS gradient. Lower than stage 1's 20: at 20 the prior's samples are 9–24% larger than the objects (bench/bench_prior.py's silhouette bias), and stage 2 only refines a shape that is already there; 7.5 gave 7 of the bench's 9 default stage-2 meshes a lower Chamfer-L1 (docs/stage2_experiments.md)."""
+    guidance_scale: float = 3.0
+    """Classifier-free guidance scale of the SDS gradient. 3 since the thirty-seventh session (7.5
+    before): guidance pulls the true shape away from itself, about in proportion to (g - 1)
+    (bench/bench_sds_bias.py: spheres smaller, cones lower and taller), and stage 2 only refines a
+    shape that is already there. On the 42 plain prompts' default stage-1 folders (seed 0), after
+    stages 2 and 3, 7.5 / 3 / 1 gave a mean Chamfer-L1 of 0.0166 / 0.0159 / 0.0159 and 34 / 39 / 38
+    successes (docs/stage2_experiments.md). The fast preset keeps 7.5."""
     t_min: float = 0.02
     """Lower end of the diffusion time range (refinement uses smaller t than stage 1)."""
     t_max: float = 0.4

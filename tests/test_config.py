@@ -58,6 +58,8 @@ def test_presets():
     assert (default.stage1.guidance_scale, default.stage1.guidance_scale_final) == (10.0, 2.0)
     assert (quality.stage1.guidance_scale, quality.stage1.guidance_scale_final) == (10.0, 2.0)
     assert (fast.stage1.guidance_scale, fast.stage1.guidance_scale_final) == (20.0, None)
+    # stage 2's guidance: default and quality 3, fast keeps 7.5
+    assert (default.stage2.guidance_scale, quality.stage2.guidance_scale, fast.stage2.guidance_scale) == (3.0, 3.0, 7.5)
 
     def work(c):  # renders per stage, and tets
         return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)
