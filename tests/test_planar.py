@@ -4,7 +4,7 @@ import numpy as np
 import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
-from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes,
+from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes, level_planes,
                                     plane_of_uncovered_surface, planes_opposite_unpaired_sides, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
                                     smoothed_normals, solidity)
 
@@ -140,6 +140,37 @@ def test_clean_mesh_raises_a_domes_flat_bottom_to_its_soft_rim():
     assert least_squares.report["planar"]["soft_rimmed_regions"] == 0
     base = lambda r: float(np.asarray(r.mesh.vertices)[:, 1].min())  # noqa: E731
     assert base(settled) > base(least_squares) + 0.005
+
+
+def test_level_planes_levels_only_the_nearly_level_ones_at_their_height():
+    """Three one-triangle regions: a base tilted 3° (levelled at its centre's height), one tilted 10°
+    and a vertical side (both kept)."""
+    v = np.array([[-1, 0, -1], [1, 0, -1], [0, 0, 1], [0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64)
+    f = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
+    tilt = lambda deg: np.array([0.0, -np.cos(np.radians(deg)), np.sin(np.radians(deg))])  # noqa: E731
+    planes = np.array([np.append(tilt(3), 0.5), np.append(tilt(10), 0.5), [1.0, 0.0, 0.0, 0.2]])
+    levelled, count = level_planes(v, f, np.arange(3), planes, 5.0)
+    assert count == 1
+    centre = v[:3].mean(axis=0)
+    on_old = centre - (centre @ planes[0, :3] - planes[0, 3]) * planes[0, :3]  # the old plane under the centre
+    assert np.allclose(levelled[0], [0.0, -1.0, 0.0, -on_old[1]])
+    assert np.allclose(levelled[1:], planes[1:])
+
+
+def test_clean_mesh_levels_a_cylinders_slightly_tilted_base():
+    """A cylinder whose bottom cap leans 3° (0.042 across its 0.8 diameter): stage 3 flattens it level,
+    every bottom vertex at one height; with levelling off the cap keeps its slope."""
+    cyl = trimesh.creation.cylinder(radius=0.4, height=0.9, sections=48).subdivide().subdivide().subdivide()
+    v = np.asarray(cyl.vertices, dtype=np.float64).copy()
+    v[:, 1], v[:, 2] = v[:, 2], -v[:, 1]  # trimesh's axis is z; toyworld's up is y
+    v[:, 1] += np.tan(np.radians(3.0)) * v[:, 2] * np.clip((-v[:, 1] - 0.2) / 0.25, 0.0, 1.0)  # the side bends into the cap's slope
+    tilted = trimesh.Trimesh(v, cyl.faces, process=False)
+    spread = lambda r: float(np.ptp(np.asarray(r.mesh.vertices)[np.asarray(r.mesh.vertices)[:, 1] < -0.4, 1]))  # noqa: E731
+    level = clean_mesh(tilted, 0.01, planar=PlanarSettings())
+    kept = clean_mesh(tilted, 0.01, planar=PlanarSettings(level_within_deg=0.0))
+    assert level.report["planar"]["levelled_regions"] >= 1 and kept.report["planar"]["levelled_regions"] == 0
+    assert spread(level) < 1e-6
+    assert spread(kept) > 0.03
 
 
 def test_bumpy_cube_has_six_sides():

@@ -42,6 +42,10 @@ class PlanarSettings:
     # sides, which SDS leaves a little convex, pass it (docs/stage3_flatten.md: 2.5% from the
     # twenty-third session, 3% since the thirty-third).
     polyhedron_max_deviation: float = 0.03
+    # Flat sides within this angle of level are made level (planar.level_planes; 0: none). On the
+    # thirty-sixth session's 42 stage-2 meshes (stage 2 at guidance 3) it lowered Chamfer-L1 on 17
+    # by 0.0001–0.0006 and raised it on none by more than 0.0001 (docs/stage3_flatten.md).
+    level_within_deg: float = 5.0
 
 
 # The polyhedron's mean-distance bound is max_error, but never under 1% of the diagonal: SDS leaves a
@@ -249,10 +253,16 @@ def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
         dense_region = pl.absorb_into_regions(
             dense_v, dense_f, dense_region, planes, settings.absorb_angle_deg, settings.absorb_distance * diag, normals=normals
         )
+    levelled = 0
+    if len(planes) and settings.level_within_deg > 0:
+        planes, levelled = pl.level_planes(dense_v, dense_f, dense_region, planes, settings.level_within_deg)
+        if least_squares is not None:
+            least_squares, _ = pl.level_planes(dense_v, dense_f, dense_region, least_squares, settings.level_within_deg)
     areas = face_areas(dense_v, dense_f)
     report = {
         "regions": int(len(planes)),
         "soft_rimmed_regions": soft_rims,
+        "levelled_regions": levelled,
         "area_fraction": float(areas[dense_region >= 0].sum() / max(float(areas.sum()), 1e-30)),
     }
     return FlatSides(dense_v, dense_f, diag, dense_region, planes, report, least_squares)

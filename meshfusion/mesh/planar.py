@@ -266,6 +266,31 @@ def settle_soft_rimmed_planes(
     return planes, moved
 
 
+def level_planes(
+    vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray, max_tilt_deg: float
+) -> tuple[np.ndarray, int]:
+    """planes [R, 4] with each normal within `max_tilt_deg` of the up axis (±y) made exactly ±y, and
+    how many were levelled. A levelled plane keeps the height of the old plane under its region's
+    vertex centroid.
+
+    Objects stand upright (y up, as toyworld.md's frame and every prior's cameras have it), so a
+    nearly level flat side is a base or a top. SDS tilts those by a few degrees. Made level, a mesh
+    stands flat on a ground plane or a print bed."""
+    planes = planes.copy()
+    cos_max = float(np.cos(np.radians(max_tilt_deg)))
+    levelled = 0
+    for r in range(len(planes)):
+        normal, offset = planes[r, :3], planes[r, 3]
+        if abs(normal[1]) < cos_max or abs(normal[1]) == 1.0:
+            continue
+        centre = vertices[np.unique(faces[face_region == r].ravel())].mean(axis=0)
+        on_plane = centre - (centre @ normal - offset) * normal
+        up = np.array([0.0, np.sign(normal[1]), 0.0])
+        planes[r] = np.append(up, up @ on_plane)
+        levelled += 1
+    return planes, levelled
+
+
 def collapse_short_edges(vertices: np.ndarray, faces: np.ndarray, min_length: float) -> tuple[np.ndarray, int]:
     """faces [F', 3] with every edge shorter than `min_length` collapsed (its ends merged into the
     lower-numbered vertex, the faces it leaves degenerate dropped), and how many edges were collapsed.
