@@ -5,7 +5,7 @@ import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
 from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes, level_planes,
-                                    plane_of_uncovered_surface, planes_opposite_unpaired_sides, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes,
+                                    plane_of_uncovered_surface, planes_opposite_unpaired_sides, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes, spread_moves,
                                     smoothed_normals, solidity)
 
 
@@ -171,6 +171,22 @@ def test_clean_mesh_levels_a_cylinders_slightly_tilted_base():
     assert level.report["planar"]["levelled_regions"] >= 1 and kept.report["planar"]["levelled_regions"] == 0
     assert spread(level) < 1e-6
     assert spread(kept) > 0.03
+
+
+def test_spread_moves_reach_keeps_far_vertices_in_place():
+    """A strip of triangles along x, 0.1 apart: its two vertices at x = 0 move up by 0.1. Without a
+    reach the move spreads along the strip; with a reach of 0.15 the vertices from x = 0.2 on stay."""
+    n = 8
+    v = np.array([[0.1 * i, y, 0.0] for i in range(n) for y in (0.0, 0.1)])
+    f = np.array([t for i in range(n - 1) for t in ([2 * i, 2 * i + 2, 2 * i + 1], [2 * i + 1, 2 * i + 2, 2 * i + 3])])
+    fixed = v[:, 0] == 0.0
+    moved = v + np.where(fixed[:, None], [0.0, 0.0, 0.1], 0.0)
+    spread = spread_moves(v, f, moved, fixed)
+    reached = spread_moves(v, f, moved, fixed, reach=0.15)
+    far = v[:, 0] >= 0.2
+    assert (spread[far, 2] > 1e-4).any()
+    assert np.array_equal(reached[far], v[far])
+    assert np.allclose(reached[fixed], moved[fixed]) and (reached[(v[:, 0] == 0.1), 2] > 0.01).all()
 
 
 def test_bumpy_cube_has_six_sides():

@@ -428,16 +428,25 @@ def relax_within_planes(
     return out
 
 
-def spread_moves(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, fixed: np.ndarray, decay: float = 0.05) -> np.ndarray:
+def spread_moves(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, fixed: np.ndarray, decay: float = 0.05,
+                 reach: float | None = None) -> np.ndarray:
     """Vertices [V, 3]: the `fixed` [V] bool ones at `moved`, the others moved smoothly with them.
 
     The others' displacement solves a screened Laplace equation over the mesh's edges
     ((L + decay I) δ = 0 with δ given on the fixed vertices), so it fades over a few edges away from
-    the planar regions instead of leaving a step at their border.
+    the planar regions instead of leaving a step at their border. Edges are counted, not measured,
+    so on a simplified mesh a few edges can be long: a cone's apex is one edge from its base. With
+    `reach` (absolute units), vertices farther than that from every fixed vertex keep their place.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
+    from scipy.spatial import cKDTree
 
+    if reach is not None and fixed.any() and not fixed.all():
+        distance, _ = cKDTree(vertices[fixed]).query(vertices[~fixed])
+        far = np.flatnonzero(~fixed)[distance > reach]
+        fixed, moved = fixed.copy(), moved.copy()
+        fixed[far], moved[far] = True, vertices[far]
     n = len(vertices)
     free = ~fixed
     if not free.any() or not fixed.any():
@@ -472,8 +481,8 @@ def flatten_onto_planes(
     """Vertices of the faces [F, 3] in a region (face_region [F], planes [R, 4]) onto their planes.
 
     Projection (``project_to_planes``), unfolding inside the planes (``relax_within_planes``), each
-    move shortened to at most `max_move`, and the other vertices carried along smoothly
-    (``spread_moves``). Where a face turned over or crosses another face, its vertices are let go
+    move shortened to at most `max_move`, and the other vertices within `max_move` of the moved ones
+    carried along smoothly (``spread_moves``; those farther away keep their place). Where a face turned over or crosses another face, its vertices are let go
     of their planes and carried along with the rest instead (up to ``FREEING_ROUNDS`` rounds);
     vertices of faces that still cross keep their input positions, and if crossings remain after
     that the input is returned with gave_up set.
@@ -491,7 +500,7 @@ def flatten_onto_planes(
     fixed[faces[face_region >= 0].ravel()] = True
     normals_before, _ = _normals_areas(vertices, faces)
     for _ in range(FREEING_ROUNDS):
-        moved = spread_moves(vertices, faces, target, fixed)
+        moved = spread_moves(vertices, faces, target, fixed, reach=max_move)
         normals_after, _ = _normals_areas(moved, faces)
         turned = np.flatnonzero(np.einsum("ij,ij->i", normals_before, normals_after) < 0)
         crossing = np.unique(np.asarray(self_intersecting_pairs(moved, faces)).ravel())
