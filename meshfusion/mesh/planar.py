@@ -482,8 +482,9 @@ def flatten_onto_planes(
 
     Projection (``project_to_planes``), unfolding inside the planes (``relax_within_planes``), each
     move shortened to at most `max_move`, and the other vertices within `max_move` of the moved ones
-    carried along smoothly (``spread_moves``; those farther away keep their place). Where a face turned over or crosses another face, its vertices are let go
-    of their planes and carried along with the rest instead (up to ``FREEING_ROUNDS`` rounds);
+    carried along smoothly (``spread_moves``; those farther away keep their place). Where a face
+    turned over or crosses another face, its vertices are let go of their planes and carried along
+    with the rest instead (up to ``FREEING_ROUNDS`` rounds);
     vertices of faces that still cross keep their input positions, and if crossings remain after
     that the input is returned with gave_up set.
     """
