@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from meshfusion.mesh import repair
-from meshfusion.mesh.distance import SurfaceQuery, chamfer_l1, closest_point_on_triangles, hausdorff
+from meshfusion.mesh.distance import SurfaceQuery, _bisect_long_triangles, chamfer_l1, closest_point_on_triangles, face_areas, hausdorff
 from meshfusion.mesh.intersect import self_intersecting_pairs
 from meshfusion.mesh.io import MeshInputError
 from meshfusion.mesh.pipeline import clean_mesh, is_closed_oriented_manifold
@@ -48,6 +48,32 @@ def test_surface_query_matches_brute_force_on_mixed_triangle_sizes():
     d, fid, bary = q.closest(pts)
     assert np.allclose(d, ref_d, atol=1e-6)
     assert np.isclose(q.max_distance(pts), ref_d.max(), atol=1e-6)
+
+
+def test_surface_query_of_long_slivers_is_exact():
+    # A cylinder of 72 sections (radius 0.4, height 0.9): its sides are 144 slivers of length 0.9
+    # and width 0.035. Points near a rim have the cap's centroids as their nearest; before the
+    # slivers were split by the diagonal, the mesh was 0.008 from itself in Chamfer-L1.
+    m = trimesh.creation.cylinder(radius=0.4, height=0.9, sections=72)
+    assert chamfer_l1(m, m.copy(), n=20000) < 1e-4
+    pts = np.random.default_rng(1).uniform(-0.6, 0.6, size=(4000, 3))
+    _, ref_d, _ = trimesh.proximity.closest_point(m, pts)
+    d = SurfaceQuery(m.vertices, m.faces).distances(pts)
+    assert (d >= ref_d - 1e-6).all()  # an upper bound
+    assert (d - ref_d).mean() < 1e-5 and (d - ref_d).max() < 0.01
+
+
+def test_bisecting_long_triangles_keeps_the_surface():
+    tri = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 0.05, 0]], [[0, 0, 0], [0, 0, 0.1], [0.1, 0, 0]]], dtype=np.float32)
+    sub, parent = _bisect_long_triangles(tri, np.arange(2), 0.2)
+    edges = np.linalg.norm(sub - np.roll(sub, 1, axis=1), axis=2)  # [F', 3]
+    assert edges.max() <= 0.2 + 1e-6
+    assert parent[-1] == 0 and np.array_equal(sub[parent == 1], tri[1:])  # the small one is left as it is
+    flat = sub.reshape(-1, 3)
+    faces = np.arange(len(flat)).reshape(-1, 3)
+    assert np.isclose(face_areas(flat, faces)[parent == 0].sum(), 0.025)  # half of 1 × 0.05
+    normals = np.cross(sub[:, 1] - sub[:, 0], sub[:, 2] - sub[:, 0])
+    assert (normals[parent == 0, 2] > 0).all()  # wound as the parent (+z)
 
 
 def test_hausdorff_and_chamfer_of_concentric_spheres():

@@ -76,35 +76,52 @@ def _sq_dist(p, tri):
     return _dot(d, d)
 
 
-def _subdivision_pattern(n: int) -> np.ndarray:
-    """Barycentric corners of the n^2 sub-triangles of a regular n-split: [n^2, 3, 3]."""
-
-    def p(i, j):
-        return (1 - (i + j) / n, i / n, j / n)
-
-    out = []
-    for i in range(n):
-        for j in range(n - i):
-            out.append([p(i, j), p(i + 1, j), p(i, j + 1)])
-            if j < n - i - 1:
-                out.append([p(i + 1, j), p(i + 1, j + 1), p(i, j + 1)])
-    return np.asarray(out)
+def _bisect_long_triangles(tri: np.ndarray, parent: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Split triangles tri [F, 3, 3] at the midpoint of their longest edge until every edge is at
+    most h: (sub-triangles [F', 3, 3], their parent ids [F']). The surface and each triangle's
+    winding are unchanged. A sliver of length L becomes about 2·L/h pieces (a regular n-split would
+    make (L/h)² slivers as thin as it)."""
+    done_tri, done_parent = [], []
+    for _ in range(64):  # each pass halves the longest edges; 64 passes reach any h > 0 in float32
+        e2 = np.stack([_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0]), _dot(tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 1]),
+                       _dot(tri[:, 0] - tri[:, 2], tri[:, 0] - tri[:, 2])], axis=1)  # [F, 3]: edges 01, 12, 20
+        long = e2.max(axis=1) > h * h
+        done_tri.append(tri[~long])
+        done_parent.append(parent[~long])
+        if not long.any():
+            break
+        tri, parent, first = tri[long], parent[long], e2[long].argmax(axis=1)  # the longest edge is (first, first + 1)
+        tri = tri[np.arange(len(tri))[:, None], (first[:, None] + np.arange(3)) % 3]  # rolled: the longest edge is 01
+        mid = 0.5 * (tri[:, 0] + tri[:, 1])
+        tri = np.concatenate([np.stack([tri[:, 0], mid, tri[:, 2]], axis=1), np.stack([mid, tri[:, 1], tri[:, 2]], axis=1)])
+        parent = np.concatenate([parent, parent])
+    else:
+        done_tri.append(tri)
+        done_parent.append(parent)
+    return np.concatenate(done_tri), np.concatenate(done_parent)
 
 
 class SurfaceQuery:
     """Closest points on one triangle mesh, for many query points.
 
-    Triangles much longer than the mesh's typical edge are split (regular n-split; the surface is
-    unchanged), so all triangles are small and the triangle with the nearest centroids contain
-    the nearest triangle in practice. `closest` uses the k nearest centroids (an upper bound on
-    each distance, exact nearly always). `max_distance` is exact: a triangle whose centroid is
-    farther than d + R (R: the largest centroid-to-corner radius) cannot be closer than d, so a
-    point is certain once its k-th centroid is that far; k grows 4x for the points where it is
-    not, and only the points that could hold the maximum are certified.
+    Triangles longer than 1.5× the mesh's median longest edge, or than 1/32 of its bounding-box
+    diagonal, are split at their longest edge's midpoint, again and again (the surface is
+    unchanged), so all triangles are small. `distances` and `closest` use the k nearest centroids:
+    an upper bound on each distance, exact nearly always. `max_distance` is exact: a triangle whose
+    centroid is farther than d + R (R: the largest centroid-to-corner radius) cannot be closer than
+    d, so a point is certain once its k-th centroid is that far; k grows 4x for the points where it
+    is not, and only the points that could hold the maximum are certified.
+
+    The diagonal bound is from the thirty-eighth session. Before it, a mesh of long slivers (the
+    true cylinder's sides and the true cone's: 144 and 72 triangles of length 0.9) had a long
+    median edge and was not split, and the 8 nearest centroids of a point near a rim could all be
+    on the cap: the true cylinder was 0.0082 from itself in Chamfer-L1, the true cone 0.0116. With
+    it, the k-nearest distances of stage-1 and stage-2 meshes to the true cone, cylinder and torus
+    (and back) exceed the exact ones by less than 1e-5 on average (docs/results.md).
     Coordinates are centred and kept in float32 for speed (errors ~1e-7 of the mesh size).
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, split_factor: float = 1.5):
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, split_factor: float = 1.5, diagonal_split: int = 32):
         self.vertices = np.asarray(vertices, dtype=np.float64)  # [V, 3]
         self.faces = np.asarray(faces, dtype=np.int64)  # [F, 3]
         self.center = self.vertices.mean(axis=0) if len(self.vertices) else np.zeros(3)
@@ -114,17 +131,12 @@ class SurfaceQuery:
             e2 = np.stack([_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0]), _dot(tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 1]),
                            _dot(tri[:, 0] - tri[:, 2], tri[:, 0] - tri[:, 2])], axis=1)
             edge = np.sqrt(e2.max(axis=1))  # [F] longest edge
-            h = split_factor * max(float(np.median(edge)), 1e-30)
-            n_split = np.minimum(np.ceil(edge / h).astype(np.int64), 64)
-            if (n_split > 1).any():
-                parts, parents = [tri[n_split <= 1]], [parent[n_split <= 1]]
-                for n in np.unique(n_split[n_split > 1]):
-                    sel = np.flatnonzero(n_split == n)
-                    pat = _subdivision_pattern(int(n)).astype(np.float32)  # [n^2, 3, 3]
-                    sub = np.einsum("skc,fcd->fskd", pat, tri[sel]).reshape(-1, 3, 3)
-                    parts.append(sub)
-                    parents.append(np.repeat(sel, len(pat)))
-                tri, parent = np.concatenate(parts), np.concatenate(parents)
+            diagonal = float(np.linalg.norm(np.ptp(local[np.unique(self.faces)], axis=0)))
+            # The longest sub-triangle edge: the typical edge, and at most 1/diagonal_split of the
+            # diagonal (a mesh of long slivers has a long median edge, and R would be as long).
+            h = max(min(split_factor * float(np.median(edge)), diagonal / diagonal_split), 1e-30)
+            if (edge > h).any():
+                tri, parent = _bisect_long_triangles(tri, parent, h)
         self.sub_tri = tri  # [F', 3, 3] centred
         self.sub_parent = parent  # [F']
         centroid = tri.mean(axis=1)
