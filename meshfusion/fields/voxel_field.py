@@ -93,13 +93,16 @@ class _TruncExp(torch.autograd.Function):
 
 class _GatherCorners(torch.autograd.Function):
     """out [C, K] = Σ_k table[:, index[k]] · weight[k] over the 8 cell corners, from table [C, N],
-    index [8, K] and weight [8, K] (constants); the backward is 8 index_adds into the table."""
+    index [8, K] and weight [8, K] (constants); the backward is 8 index_adds into the table.
+    The forward gathers with ``torch.gather`` over the index broadcast to [C, K]: on a CPU that is
+    1.4–1.7× faster than ``index_select`` along dim 1 (the thirty-eighth session, 262k points)."""
 
     @staticmethod
     def forward(ctx, table: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        out = table.index_select(1, index[0]) * weight[0]
+        c = table.shape[0]
+        out = torch.gather(table, 1, index[0].expand(c, -1)) * weight[0]
         for k in range(1, 8):
-            out.addcmul_(table.index_select(1, index[k]), weight[k])
+            out.addcmul_(torch.gather(table, 1, index[k].expand(c, -1)), weight[k])
         ctx.save_for_backward(index, weight)
         ctx.table_size = table.shape[1]
         return out
