@@ -74,6 +74,7 @@ def test_bisecting_long_triangles_keeps_the_surface():
     assert np.isclose(face_areas(flat, faces)[parent == 0].sum(), 0.025)  # half of 1 × 0.05
     normals = np.cross(sub[:, 1] - sub[:, 0], sub[:, 2] - sub[:, 0])
     assert (normals[parent == 0, 2] > 0).all()  # wound as the parent (+z)
+    assert len(_bisect_long_triangles(tri[:1], np.arange(1), 1e-6, max_passes=3)[0]) == 8  # at most 2^passes pieces
 
 
 def test_hausdorff_and_chamfer_of_concentric_spheres():

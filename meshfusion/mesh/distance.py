@@ -76,13 +76,17 @@ def _sq_dist(p, tri):
     return _dot(d, d)
 
 
-def _bisect_long_triangles(tri: np.ndarray, parent: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+def _bisect_long_triangles(
+    tri: np.ndarray, parent: np.ndarray, h: float, max_passes: int = 12
+) -> tuple[np.ndarray, np.ndarray]:
     """Split triangles tri [F, 3, 3] at the midpoint of their longest edge until every edge is at
     most h: (sub-triangles [F', 3, 3], their parent ids [F']). The surface and each triangle's
-    winding are unchanged. A sliver of length L becomes about 2·L/h pieces (a regular n-split would
-    make (L/h)² slivers as thin as it)."""
+    winding are unchanged. Each pass splits every triangle still too long in two, so one triangle
+    yields at most 2^max_passes pieces (4,096, as the regular 64-split before it). A sliver of
+    length L and h = L/20 (the true cylinder's sides) gives 243 pieces, a fat triangle of edge 20·h
+    1,536."""
     done_tri, done_parent = [], []
-    for _ in range(64):  # each pass halves the longest edges; 64 passes reach any h > 0 in float32
+    for _ in range(max_passes):
         e2 = np.stack([_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0]), _dot(tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 1]),
                        _dot(tri[:, 0] - tri[:, 2], tri[:, 0] - tri[:, 2])], axis=1)  # [F, 3]: edges 01, 12, 20
         long = e2.max(axis=1) > h * h
