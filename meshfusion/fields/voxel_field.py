@@ -95,7 +95,7 @@ class _GatherCorners(torch.autograd.Function):
     """out [C, K] = Σ_k table[:, index[k]] · weight[k] over the 8 cell corners, from table [C, N],
     index [8, K] and weight [8, K] (constants); the backward is 8 index_adds into the table.
     The forward gathers with ``torch.gather`` over the index broadcast to [C, K]: on a CPU that is
-    1.4–1.7× faster than ``index_select`` along dim 1 (the thirty-eighth session, 262k points)."""
+    1.4–1.8× faster than ``index_select`` along dim 1 (the thirty-eighth session, 262k points)."""
 
     @staticmethod
     def forward(ctx, table: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
