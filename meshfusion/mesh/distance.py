@@ -76,6 +76,12 @@ def _sq_dist(p, tri):
     return _dot(d, d)
 
 
+def _squared_edges(tri: np.ndarray) -> np.ndarray:
+    """Squared lengths of the edges 01, 12 and 20 of triangles tri [F, 3, 3]: [F, 3]."""
+    d = tri - np.roll(tri, -1, axis=1)  # [F, 3, 3]: corner k minus corner k + 1
+    return _dot(d, d)
+
+
 def _bisect_long_triangles(
     tri: np.ndarray, parent: np.ndarray, h: float, max_passes: int = 12
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -87,8 +93,7 @@ def _bisect_long_triangles(
     1,536."""
     done_tri, done_parent = [], []
     for _ in range(max_passes):
-        e2 = np.stack([_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0]), _dot(tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 1]),
-                       _dot(tri[:, 0] - tri[:, 2], tri[:, 0] - tri[:, 2])], axis=1)  # [F, 3]: edges 01, 12, 20
+        e2 = _squared_edges(tri)  # [F, 3]: edges 01, 12, 20
         long = e2.max(axis=1) > h * h
         done_tri.append(tri[~long])
         done_parent.append(parent[~long])
@@ -132,15 +137,12 @@ class SurfaceQuery:
         local = (self.vertices - self.center).astype(np.float32)
         tri, parent = local[self.faces], np.arange(len(self.faces))  # [F, 3, 3] centred float32
         if len(tri) > _BRUTE_FORCE_FACES:
-            e2 = np.stack([_dot(tri[:, 1] - tri[:, 0], tri[:, 1] - tri[:, 0]), _dot(tri[:, 2] - tri[:, 1], tri[:, 2] - tri[:, 1]),
-                           _dot(tri[:, 0] - tri[:, 2], tri[:, 0] - tri[:, 2])], axis=1)
-            edge = np.sqrt(e2.max(axis=1))  # [F] longest edge
+            edge = np.sqrt(_squared_edges(tri).max(axis=1))  # [F] longest edge
             diagonal = float(np.linalg.norm(np.ptp(local[np.unique(self.faces)], axis=0)))
             # The longest sub-triangle edge: the typical edge, and at most 1/diagonal_split of the
             # diagonal (a mesh of long slivers has a long median edge, and R would be as long).
             h = max(min(split_factor * float(np.median(edge)), diagonal / diagonal_split), 1e-30)
-            if (edge > h).any():
-                tri, parent = _bisect_long_triangles(tri, parent, h)
+            tri, parent = _bisect_long_triangles(tri, parent, h)
         self.sub_tri = tri  # [F', 3, 3] centred
         self.sub_parent = parent  # [F']
         centroid = tri.mean(axis=1)
