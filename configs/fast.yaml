@@ -12,6 +12,9 @@ stage1:
   # was not measured for fast's 150 steps and which its stability baseline does not use.
   guidance_scale: 20.0
   guidance_scale_final: null
+  # The alpha-entropy weight of 0.3: default's 0.1 (since the thirty-ninth session) was measured
+  # with default's annealed guidance only, and fast's stability baseline uses 0.3.
+  lambda_entropy: 0.3
 # Stage 2: 60 steps on a 24³ grid, at half default's learning rate with 10 smoothing iterations: at
 # default's 0.08 with 20 the 9 bench prompts came out at 0.0276 against 0.0299, but stage 2 left small
 # handles (the white cylinder genus 2) that stage 3 cannot simplify away (6,688 faces at the end;

@@ -97,8 +97,12 @@ class Stage1Config:
     """Weight of the frame-fill cap: a penalty on the batch's mean silhouette area (scaled to distance 2.3) above frame_fill_max; 0 turns it off."""
     frame_fill_max: float = 0.36
     """The frame-fill cap (0..1). The toy world's largest object, the cube, fills 0.37 of a 32² view from distance 2.3 on average (0.33 hollowed the cube out)."""
-    lambda_entropy: float = 0.3
-    """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1)."""
+    lambda_entropy: float = 0.1
+    """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1; it ramps in over
+    the first half of the run). 0.1 since the thirty-ninth session (0.3 before; fast keeps 0.3): it
+    pushes every silhouette pixel above half alpha to full, and so grows whatever the prior's
+    guided score draws too low, such as the skirt under a cone, whose density kept rising to the
+    last step at 0.3; it also thins a cone's apex (docs/stage1_experiments.md, last section)."""
     lambda_orientation: float = 0.05
     """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
     lambda_tv: float = 0.02

@@ -58,6 +58,8 @@ def test_presets():
     assert (default.stage1.guidance_scale, default.stage1.guidance_scale_final) == (10.0, 2.0)
     assert (quality.stage1.guidance_scale, quality.stage1.guidance_scale_final) == (10.0, 2.0)
     assert (fast.stage1.guidance_scale, fast.stage1.guidance_scale_final) == (20.0, None)
+    # stage 1's alpha entropy: default and quality 0.1, fast keeps 0.3
+    assert (default.stage1.lambda_entropy, quality.stage1.lambda_entropy, fast.stage1.lambda_entropy) == (0.1, 0.1, 0.3)
     # stage 2's guidance: default and quality 3, fast keeps 7.5
     assert (default.stage2.guidance_scale, quality.stage2.guidance_scale, fast.stage2.guidance_scale) == (3.0, 3.0, 7.5)
 
