@@ -99,10 +99,11 @@ class Stage1Config:
     """The frame-fill cap (0..1). The toy world's largest object, the cube, fills 0.37 of a 32² view from distance 2.3 on average (0.33 hollowed the cube out)."""
     lambda_entropy: float = 0.1
     """Weight of the entropy loss on the accumulated alpha (pushes alpha to 0 or 1; it ramps in over
-    the first half of the run). 0.1 since the thirty-ninth session (0.3 before; fast keeps 0.3): it
-    pushes every silhouette pixel above half alpha to full, and so grows whatever the prior's
-    guided score draws too low, such as the skirt under a cone, whose density kept rising to the
-    last step at 0.3; it also thins a cone's apex (docs/stage1_experiments.md, last section)."""
+    the first half of the run). 0.1 since the thirty-ninth session (0.3 before; fast keeps 0.3). It
+    makes every silhouette pixel above half alpha opaque, so it also makes solid what the guided
+    score draws a little too low: at 0.3 the skirt under a cone grew denser to the last step. Over
+    the 42 plain prompts (default, seed 0) stage 1 succeeds on 38 at 0.1 against 35 at 0.3, and the
+    final meshes score the same on average (docs/stage1_experiments.md, last section)."""
     lambda_orientation: float = 0.05
     """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
     lambda_tv: float = 0.02
