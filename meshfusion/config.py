@@ -103,7 +103,7 @@ class Stage1Config:
     makes every silhouette pixel above half alpha opaque, so it also makes solid what the guided
     score draws a little too low: at 0.3 the skirt under a cone grew denser to the last step. Over
     the 42 plain prompts (default, seed 0) stage 1 succeeds on 38 at 0.1 against 35 at 0.3, and the
-    final meshes score the same on average (docs/stage1_experiments.md, last section)."""
+    final meshes score about the same (mean 0.0142 against 0.0138; docs/stage1_experiments.md)."""
     lambda_orientation: float = 0.05
     """Weight of DreamFusion's orientation loss (normals facing away from the camera)."""
     lambda_tv: float = 0.02
