@@ -4,7 +4,8 @@
 
 fast and default run as `meshfusion bench` chains (stages 1, then 3, then 2 and 3 in the same
 folder: rows "1", "1+3" and "1+2+3"). quality's stage 1 is default's (the same settings), so its
-"1+2+3" row is quality's stages 2,3 on a copy of each default folder once default's chain is done.
+"1+2+3" row is quality's later stages on a copy of each default folder once default's chain is done:
+stages 2,3, or only 3 where quality's stage 2 is default's too (since the fortieth session).
 --coverage adds default's stages 1 and 1+2+3 over every other plain toy prompt (all 42 with the
 core ones), scored the same way, and a table by shape.
 
@@ -34,14 +35,26 @@ DEFAULT = Chain("default", "default")
 COVERAGE = Chain("default", "default", ("1", "1+2+3"))
 
 
+def quality_stages() -> str:
+    """The stages quality runs on a copy of default's folder: from the first whose settings differ from
+    default's ("3" since the fortieth session, when default took quality's stage 2)."""
+    from meshfusion.config import load_config
+
+    default, quality = load_config("default", None, []), load_config("quality", None, [])
+    if quality.stage1 != default.stage1:
+        raise ValueError("quality's stage 1 differs from default's: the bench copies default's stage 1")
+    return "3" if quality.stage2 == default.stage2 else "2,3"
+
+
 def quality_on_copy(default_job: Job) -> list[dict]:
-    """quality's stages 2,3 on a copy of a finished default folder: the "quality 1+2+3" row."""
+    """quality's remaining stages on a copy of a finished default folder: the "quality 1+2+3" row. Its
+    wall time is the copied stages' (from run.json) plus the ones run here."""
     default_dir, prompt = default_job.out, default_job.prompt
     quality_dir = default_dir.parent.parent / "quality" / default_dir.name
     shutil.rmtree(quality_dir, ignore_errors=True)
     shutil.copytree(default_dir, quality_dir)
-    cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--preset", "quality", "--stages", "2,3", "--out", str(quality_dir),
-           "--seed", "0", "--set", "report=false"]
+    cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--preset", "quality", "--stages", quality_stages(), "--out",
+           str(quality_dir), "--seed", "0", "--set", "report=false"]
     t0 = time.time()
     r = subprocess.run(cmd, capture_output=True, text=True, env=_child_env())
     row = {"config": "quality 1+2+3", "chain": "quality", "stages": "1+2+3", "prompt": prompt, "seed": 0, "tags": ["core"],

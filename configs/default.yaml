@@ -16,12 +16,15 @@ stage1:
   blob_density: 2.0
   dark_background_fraction: 0.3
   checkpoint_every: 100
-# Stage 2: 120 steps (60 in fast): from stage 1's surface, with the sharper rasterizer, more steps
-# keep helping (docs/stage2_experiments.md). Its grid is 24³ cubes (the dataclass default): 32³
-# was slower and no more accurate (docs/bench_tetgrid.md). Its time range, t 0.4 annealed to 0.2
-# (the dataclass default since the thirty-second session), keeps stage 2 closer to stage 1's shape.
+# Stage 2: 200 steps of 8 cameras on a 32³ grid (since the fortieth session; it was quality's stage
+# 2): over the 42 plain prompts the mean Chamfer-L1 after stage 3 fell from 0.0142 (120 steps of 4 on
+# 24³) to 0.0111, and the stage-2 target is met on 19 instead of 10; about 55 s on one core
+# (docs/stage2_experiments.md). Its time range, t 0.4 annealed to 0.2 (the dataclass default since
+# the thirty-second session), keeps stage 2 closer to stage 1's shape.
 stage2:
-  steps: 120
+  steps: 200
+  views_per_step: 8
+  tet_res: 32
   checkpoint_every: 40
 stage3:
   max_error: 0.01

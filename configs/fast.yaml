@@ -15,14 +15,15 @@ stage1:
   # The alpha-entropy weight of 0.3: default's 0.1 (since the thirty-ninth session) was measured
   # with default's annealed guidance only, and fast's stability baseline uses 0.3.
   lambda_entropy: 0.3
-# Stage 2: 60 steps on a 24³ grid, at half default's learning rate with 10 smoothing iterations: at
-# default's 0.08 with 20 the 9 bench prompts came out at 0.0276 against 0.0299, but stage 2 left small
-# handles (the white cylinder genus 2) that stage 3 cannot simplify away (6,688 faces at the end;
-# 1,530 on average against 533) (docs/stage2_experiments.md). Its time range keeps the old upper
-# end, t 0.6 annealed to 0.3: default's 0.4 → 0.2 made fast's 9 bench prompts worse (0.0198 against
-# 0.0188): its coarser stage 1 seems to need the larger changes that noisier images allow.
+# Stage 2: 60 steps of 4 cameras on a 24³ grid (default: 200 of 8), at half default's learning rate
+# with 10 smoothing iterations: at default's 0.08 with 20 the 9 bench prompts came out at 0.0276
+# against 0.0299, but stage 2 left small handles (the white cylinder genus 2) that stage 3 cannot
+# simplify away (6,688 faces; 1,530 on average against 533) (docs/stage2_experiments.md). Its time
+# range keeps the old upper end, t 0.6 annealed to 0.3: default's 0.4 → 0.2 made fast's 9 bench
+# prompts worse (0.0198 against 0.0188): its coarser stage 1 needs the larger changes.
 stage2:
   steps: 60
+  views_per_step: 4
   tet_res: 24
   lr: 0.04
   grad_smoothing: 10

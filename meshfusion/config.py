@@ -126,22 +126,22 @@ class Stage1Config:
 class Stage2Config:
     """Stage 2: a deformable tetrahedral surface (DMTet) refined through a soft rasterizer (Magic3D)."""
 
-    steps: int = 120
-    """Optimisation steps (SDS updates of the SDF, vertex offsets and colour field)."""
+    steps: int = 200
+    """Optimisation steps (SDS updates of the SDF, vertex offsets and colour field). 200 of 8 cameras on a 32³ grid since the fortieth session (120 of 4 on 24³ before; that was the quality preset's stage 2): over the 42 plain prompts (seed 0, the thirty-ninth session's default stage-1 meshes) the mean Chamfer-L1 after stages 2 and 3 went from 0.0142 to 0.0111, better on 36 and worse on 4, all 42 succeed (41 before), the stage-2 target (−30% and ≤ 0.015) is met on 19 (10 before), and every cube and pyramid has normal consistency ≥ 0.95; stage 2 takes about 55 s on one core instead of 17 s. 300 steps, 12 cameras or a 96-pixel raster were no better on the core prompts, and a 24³ grid with 200 of 8 was worse over the 42 (0.0117, 14 of 42) (docs/stage2_experiments.md)."""
     resolution: int = 64
     """Soft-rasterizer resolution in pixels (renders are resized to the prior's resolution)."""
     tet_grid: Literal["regular", "adaptive"] = "regular"
     """Tetrahedral grid: "regular" (a cube split into tets) or "adaptive" (pytetwild around the stage-1 surface)."""
-    tet_res: int = 24
-    """Regular grid: cubes per axis over stage 1's occupied box (6 tets each). 24 (83k tets) since the fourteenth session: on the bench's 9 default fixtures (seed 0) 16 / 20 / 24 / 32 gave a mean Chamfer-L1 of 0.0237 / 0.0221 / 0.0215 / 0.0226 after stage 3, with stage 2 taking 12 / 14 / 17 / 28 s (docs/bench_tetgrid.md)."""
+    tet_res: int = 32
+    """Regular grid: cubes per axis over stage 1's occupied box (6 tets each). 32 (197k tets) since the fortieth session, with 200 steps of 8 cameras (see ``steps``): over the 42 plain prompts 32 gave 0.0111 and 24 gave 0.0117 after stage 3. At 120 steps of 4 cameras 24 was the better one (fourteenth session: 16 / 20 / 24 / 32 gave 0.0237 / 0.0221 / 0.0215 / 0.0226 on the bench's 9 default fixtures, docs/bench_tetgrid.md)."""
     fine_edge: float = 0.08
     """Adaptive grid: target tet edge length near the stage-1 surface, world units. 0.08 (26k tets) since the twenty-first session: through stages 2 and 3 on 8 default fixtures × 3 seeds it gave a final Chamfer-L1 of 0.0195, against 0.0191 for the regular 24³ grid (83k tets) and 0.0203 for the regular 16³ (25k); the old 0.035 (107k tets) was no better than the regular 24³ grid in the fourteenth session's single-seed run (docs/bench_tetgrid.md)."""
     coarse_edge: float = 0.2
     """Adaptive grid: target tet edge length far from the surface, world units."""
     sdf_init: Literal["mesh", "density"] = "mesh"
     """Initial SDF: "mesh" (signed distance to stage 1's coarse mesh: stage 2 starts from stage 1's surface) or "density" (log threshold − log density, Magic3D)."""
-    views_per_step: int = 4
-    """Random cameras (renders) per SDS step."""
+    views_per_step: int = 8
+    """Random cameras (renders) per SDS step (8 since the fortieth session, 4 before; see ``steps``)."""
     lr: float = 0.08
     """Learning rate of the SDF and vertex offsets (decays to 0.3 · lr). Raised from 0.01 once the rasterizer had no seams: on the bench's 9 default fixtures (seed 0) 0.01 / 0.02 / 0.04 / 0.08 gave a mean Chamfer-L1 of 0.0281 / 0.0263 / 0.0239 / 0.0230 and a normal consistency of 0.900 / 0.902 / 0.896 / 0.876 with 10 smoothing iterations; 0.08 with 20 gave 0.0230 / 0.893 (docs/stage2_experiments.md)."""
     optimizer: Literal["adam", "uniform_adam"] = "adam"

@@ -63,12 +63,16 @@ def test_presets():
     # stage 2's guidance: default and quality 3, fast keeps 7.5
     assert (default.stage2.guidance_scale, quality.stage2.guidance_scale, fast.stage2.guidance_scale) == (3.0, 3.0, 7.5)
 
-    def work(c):  # renders per stage, and tets
-        return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res)
+    def work(c):  # renders per stage, tets, and stage 3's fineness (the inverse of its error bound)
+        return (c.stage1.steps * c.stage1.views_per_step, c.stage2.steps * c.stage2.views_per_step, c.stage2.tet_res,
+                1.0 / c.stage3.max_error)
 
     assert all(f < d for f, d in zip(work(fast), work(default)) if f != d) and work(fast) != work(default)
     assert all(q >= d for q, d in zip(work(quality), work(default))) and work(quality) != work(default), \
         "quality costs at least as much as default in every stage, and more in some"
+    # since the fortieth session default has the stage 2 quality had; quality keeps a finer stage 3
+    assert (default.stage2.steps, default.stage2.views_per_step, default.stage2.tet_res) == (200, 8, 32)
+    assert quality.stage2 == default.stage2 and quality.stage3.max_error < default.stage3.max_error
     for path in CONFIGS_DIR.glob("*.yaml"):
         assert len(path.read_text().splitlines()) < 40, f"{path.name} should be a short override file"
         config_from_dict(yaml.safe_load(path.read_text()) or {}, str(path))  # every preset validates
