@@ -25,14 +25,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from meshfusion.eval.bench import CORE_PROMPTS, _child_env, last_error_line, mean_of
+from meshfusion.eval.bench import CORE_PROMPTS, _child_env, copy_stage1_run, last_error_line, mean_of
 from meshfusion.run_folder import slugify
 
 PLAIN_CORE = [p for p in CORE_PROMPTS if " with " not in p]
@@ -63,19 +62,6 @@ def make_fixture(prompt: str, folder: Path) -> Path | str:
     if r.returncode != 0:
         return f"stage 1 of {prompt!r} failed: {last_error_line(r)}"
     return folder
-
-
-def copy_fixture(fixture: Path, dest: Path, seed: int) -> str:
-    """Copy a stage-1 run folder's run.json and stage1/ to `dest`, with the run's seed set to `seed`; returns the prompt."""
-    shutil.rmtree(dest, ignore_errors=True)
-    dest.mkdir(parents=True)
-    shutil.copytree(fixture / "stage1", dest / "stage1")
-    run = json.loads((fixture / "run.json").read_text())
-    run["seed"] = seed
-    run["config"]["seed"] = seed
-    run["config"]["threads"] = 1
-    (dest / "run.json").write_text(json.dumps(run, indent=2))
-    return run["prompt"]
 
 
 def mesh_score(mesh_path: Path, prompt: str) -> dict:
@@ -109,7 +95,7 @@ def run_one(fixture: Path, stage1: dict, grid: str, seed: int, out: Path) -> dic
     if "error" in stage1:
         return {"grid": grid, "seed": seed, "prompt": fixture.name, "error": stage1["error"]}
     try:
-        prompt = copy_fixture(fixture, run_dir, seed)
+        prompt = copy_stage1_run(fixture, run_dir, seed)
     except (OSError, KeyError, ValueError) as e:  # an incomplete fixture folder: a failed row
         return {"grid": grid, "seed": seed, "prompt": fixture.name, "error": f"bad fixture: {e}"}
     cmd = [sys.executable, "-m", "meshfusion", "run", prompt, "--stages", "2,3", "--preset", "default", "--out", str(run_dir),

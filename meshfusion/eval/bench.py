@@ -120,6 +120,21 @@ def run_chain_safely(job: Job) -> list[dict]:
                  "tags": list(job.tags), "returncode": -1, "error": f"{type(e).__name__}: {e}".splitlines()[0]} for c in job.chain.combos]
 
 
+def copy_stage1_run(source: Path, dest: Path, seed: int) -> str:
+    """A fresh ``dest`` with a run folder's run.json and stage1/, the run's seed set to ``seed`` and its
+    threads to 1 (so that stages 2 and 3 can run there again); returns the prompt."""
+    import shutil
+
+    shutil.rmtree(dest, ignore_errors=True)
+    dest.mkdir(parents=True)
+    shutil.copytree(source / "stage1", dest / "stage1")
+    run = json.loads((source / "run.json").read_text())
+    run["seed"] = run["config"]["seed"] = seed
+    run["config"]["threads"] = 1
+    (dest / "run.json").write_text(json.dumps(run, indent=2))
+    return run["prompt"]
+
+
 def score_run(run_dir: Path) -> dict:
     """The bench's columns from `meshfusion eval DIR --json` (run in a child process)."""
     r = subprocess.run([sys.executable, "-m", "meshfusion", "eval", str(run_dir), "--json"], capture_output=True, text=True, env=_child_env())
@@ -129,8 +144,8 @@ def score_run(run_dir: Path) -> dict:
     acc = ev.get("accuracy", {})
     keys = ("chamfer_l1", "fscore_1pct", "fscore_2pct", "normal_consistency", "volumetric_iou", "shape_right", "colour_right",
             "r_at_1_colour", "r_at_1_textureless", "genus", "mark_front_only", "janus", "albedo_error")
-    stage_genus = {f"{name}_genus": st.get("accuracy", {}).get("genus") for name, st in ev["stages"].items() if "accuracy" in st}
-    return {"pipeline_wall_s": ev["total_wall_time_s"], **{k: acc.get(k) for k in keys}, **stage_genus, "faces": ev["quality"]["faces"],
+    per_stage = {f"{name}_{k}": st["accuracy"].get(k) for name, st in ev["stages"].items() if "accuracy" in st for k in ("chamfer_l1", "genus")}
+    return {"pipeline_wall_s": ev["total_wall_time_s"], **{k: acc.get(k) for k in keys}, **per_stage, "faces": ev["quality"]["faces"],
             "faces_needed": ev["capacity"].get("faces_needed"), "watertight": ev["quality"]["watertight"],
             "peak_rss_mb": max((s["peak_rss_mb"] or 0) for s in ev["stages"].values())}
 
