@@ -70,13 +70,15 @@ def stage2_target(row: dict, key: str) -> bool:
     return s1 is not None and value is not None and value <= min(0.015, 0.7 * s1)
 
 
+def shape_of(row: dict) -> str:
+    from meshfusion.prompt import parse_toy_prompt
+
+    return parse_toy_prompt(row["prompt"]).shape
+
+
 def success(row: dict) -> bool:
     return (row.get("returncode") == 0 and (row.get("chamfer_l1") or 1) <= 0.03 and bool(row.get("shape_right"))
-            and bool(row.get("colour_right")) and ("torus" not in row["prompt"] or row.get("genus") == 1))
-
-
-def shape_of(row: dict) -> str:
-    return row["prompt"].split()[-1]
+            and bool(row.get("colour_right")) and (shape_of(row) != "torus" or row.get("genus") == 1))
 
 
 def _mean(values: list[float]) -> str:

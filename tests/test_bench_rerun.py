@@ -28,13 +28,14 @@ def test_success_asks_the_torus_for_genus_one():
     assert not rerun.success(row("a red cube", 0.01, 0.01, 0.0301))
     assert not rerun.success(row("a red torus", 0.01, 0.01, 0.01))  # genus 0
     assert rerun.success(row("a red torus", 0.01, 0.01, 0.01, genus=1))
+    assert not rerun.success(row("a red donut", 0.01, 0.01, 0.01))  # a synonym is the same shape
     assert not rerun.success(row("a red cube", 0.01, 0.01, 0.01, colour_right=False))
 
 
 def test_table_counts_by_shape():
     rows = [row("a red cube", 0.010, 0.006, 0.005, normal_consistency=0.96, faces=12),
             row("a blue cube", 0.010, 0.009, 0.008, normal_consistency=0.94, faces=12),
-            row("a red sphere", 0.005, 0.008, 0.009, normal_consistency=0.99, faces=300)]
+            row("a red ball", 0.005, 0.008, 0.009, normal_consistency=0.99, faces=300)]
     lines = rerun.table(rows).splitlines()
     assert lines[2] == "| cube | 2 | 0.0100 | 0.0075 | 0.0065 (2/2) | 1/2, 1/2 | 1/2 | 12 |"
     assert lines[3] == "| sphere | 1 | 0.0050 | 0.0080 | 0.0090 (1/1) | 0/1, 0/1 | 1/1 | 300 |"
