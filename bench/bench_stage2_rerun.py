@@ -158,6 +158,7 @@ def main(argv=None) -> int:
 
 
 def run_and_report(args) -> int:
+    baseline = read_rows(args.baseline) if args.baseline else None  # a wrong --baseline fails now, not after the runs
     if not args.report_only:
         runs = check_folders(args.source, args.out)
         args.out.mkdir(parents=True, exist_ok=True)
@@ -174,8 +175,8 @@ def run_and_report(args) -> int:
                                               else row.get("error") or row.get("eval_error", "?")), flush=True)
     rows = read_rows(args.out)
     print(table(rows))
-    if args.baseline:
-        print(paired(rows, read_rows(args.baseline)))
+    if baseline is not None:
+        print(paired(rows, baseline))
     return 0
 
 

@@ -71,7 +71,7 @@ def test_copies_take_plain_runs_with_stage1_done_and_the_new_seed(tmp_path):
     assert json.loads((source / "cube" / "run.json").read_text())["seed"] == 0  # the source is left alone
 
 
-def test_refuses_an_out_inside_the_source_and_a_missing_source(tmp_path):
+def test_refuses_an_out_inside_the_source_a_missing_source_and_a_missing_baseline(tmp_path):
     source = tmp_path / "runs"
     make_run(source / "cube", "a red cube", "done")
     with pytest.raises(rerun.BenchInputError, match="inside it"):
@@ -79,4 +79,6 @@ def test_refuses_an_out_inside_the_source_and_a_missing_source(tmp_path):
     with pytest.raises(rerun.BenchInputError, match="not a folder of runs"):
         rerun.check_folders(tmp_path / "nope", tmp_path / "out")
     assert rerun.main(["--from", str(tmp_path / "nope"), "--out", str(tmp_path / "out")]) == 2
+    # A missing baseline is refused before any run starts.
+    assert rerun.main(["--from", str(source), "--out", str(tmp_path / "out"), "--baseline", str(tmp_path / "no-baseline")]) == 2
     assert not (tmp_path / "out").exists()
