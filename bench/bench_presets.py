@@ -26,7 +26,8 @@ import time
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
 
-from meshfusion.eval.bench import CORE_PROMPTS, Chain, Job, _child_env, chart, last_error_line, markdown, run_chain_safely, score_run, summarise
+from meshfusion.eval.bench import (CORE_PROMPTS, Chain, Job, _child_env, chart, last_error_line, markdown, plain_prompt_success,
+                                   run_chain_safely, score_run, summarise)
 from meshfusion.eval.run_eval import finite_or_null
 from meshfusion.run_folder import slugify
 
@@ -70,10 +71,6 @@ def coverage_table(rows: list[dict]) -> str:
 
     plain = [r for r in rows if r["chain"] == "default" and r["stages"] in ("1", "1+2+3") and not parse_toy_prompt(r["prompt"]).mark]
 
-    def ok(r):
-        return (r["returncode"] == 0 and (r.get("chamfer_l1") or 1) <= 0.03 and bool(r.get("shape_right")) and bool(r.get("colour_right"))
-                and ("torus" not in r["prompt"] or r.get("genus") == 1))
-
     md = ["| shape | prompts | stage 1: Chamfer-L1, successes | 1+2+3: Chamfer-L1, successes | 1+2+3 faces |", "|---|---|---|---|---|"]
     shapes = sorted({parse_toy_prompt(r["prompt"]).shape for r in plain})
     for shape in shapes + ["all"]:
@@ -81,7 +78,7 @@ def coverage_table(rows: list[dict]) -> str:
         for stages in ("1", "1+2+3"):
             rs = [r for r in plain if r["stages"] == stages and (shape == "all" or parse_toy_prompt(r["prompt"]).shape == shape)]
             ch = [r["chamfer_l1"] for r in rs if r.get("chamfer_l1") is not None]
-            cells.append(f"{sum(ch) / max(len(ch), 1):.4f}, {sum(map(ok, rs))}/{len(rs)}")
+            cells.append(f"{sum(ch) / max(len(ch), 1):.4f}, {sum(map(plain_prompt_success, rs))}/{len(rs)}")
         fs = [r["faces"] for r in plain if r["stages"] == "1+2+3" and r.get("faces") and (shape == "all" or parse_toy_prompt(r["prompt"]).shape == shape)]
         n = len({r["prompt"] for r in plain if shape == "all" or parse_toy_prompt(r["prompt"]).shape == shape})
         md.append(f"| {shape} | {n} | {cells[0]} | {cells[1]} | {sum(fs) / max(len(fs), 1):.0f} |")

@@ -43,19 +43,20 @@ def speed(threads: int = 1) -> dict:
 
 
 def accuracy(preset: str, prompts: list[str], seeds: list[int], out_dir: Path) -> list[dict]:
-    from meshfusion.eval.bench import BenchConfig, run_one
+    """Stage 1 of ``preset`` for every prompt and seed, scored with the evaluator; each row gets ``success`` (issue 5)."""
+    from meshfusion.eval.bench import Chain, Job, plain_prompt_success, run_chain_safely
+    from meshfusion.run_folder import slugify
 
+    chain = Chain(preset, preset, ("1",))
     rows = []
-    cfg = BenchConfig(f"{preset} 1", preset, "1")
     for p in prompts:
         for s in seeds:
-            row = run_one(cfg, p, s, out_dir)
-            row["success"] = bool(row.get("chamfer_l1") is not None and row["chamfer_l1"] <= 0.03 and row.get("shape_right") and row.get("colour_right")
-                                  and (row.get("genus") == 1 if "torus" in p or "donut" in p or "ring" in p else True))
+            row = run_chain_safely(Job(chain, p, s, out_dir / slugify(preset) / f"{slugify(p)}-s{s}"))[0]
+            row["success"] = plain_prompt_success(row)
             rows.append(row)
             print(json.dumps(row), flush=True)
     ok = sum(r["success"] for r in rows)
-    print(f"success {ok}/{len(rows)}; mean wall {sum(r.get('pipeline_wall_s', 0) for r in rows) / len(rows):.1f} s")
+    print(f"success {ok}/{len(rows)}; mean wall {sum(r.get('pipeline_wall_s') or 0 for r in rows) / len(rows):.1f} s")
     return rows
 
 

@@ -34,7 +34,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from meshfusion.eval.bench import _child_env, copy_stage1_run, last_error_line, score_run
+from meshfusion.eval.bench import _child_env, copy_stage1_run, last_error_line, plain_prompt_success, score_run
 
 SHAPES = ("cone", "cube", "cylinder", "pyramid", "sphere", "torus")
 
@@ -76,11 +76,6 @@ def shape_of(row: dict) -> str:
     return parse_toy_prompt(row["prompt"]).shape
 
 
-def success(row: dict) -> bool:
-    return (row.get("returncode") == 0 and (row.get("chamfer_l1") or 1) <= 0.03 and bool(row.get("shape_right"))
-            and bool(row.get("colour_right")) and (shape_of(row) != "torus" or row.get("genus") == 1))
-
-
 def _mean(values: list[float]) -> str:
     return f"{sum(values) / len(values):.4f}" if values else "n/a"
 
@@ -96,7 +91,7 @@ def table(rows: list[dict]) -> str:
         nc = sum((r.get("normal_consistency") or 0) >= 0.95 for r in rs)
         faces = f"{sum(col['faces']) / len(col['faces']):.0f}" if col["faces"] else "n/a"
         md.append(f"| {shape} | {len(rs)} | {_mean(col['stage1_chamfer_l1'])} | {_mean(col['stage2_chamfer_l1'])} | "
-                  f"{_mean(col['chamfer_l1'])} ({sum(map(success, rs))}/{len(rs)}) | "
+                  f"{_mean(col['chamfer_l1'])} ({sum(map(plain_prompt_success, rs))}/{len(rs)}) | "
                   f"{sum(stage2_target(r, 'stage2_chamfer_l1') for r in rs)}/{len(rs)}, {sum(stage2_target(r, 'chamfer_l1') for r in rs)}/{len(rs)} | "
                   f"{nc}/{len(rs)} | {faces} |")
     return "\n".join(md) + "\n"

@@ -24,12 +24,14 @@ def test_stage2_target_needs_thirty_percent_and_at_most_0_015():
 
 
 def test_success_asks_the_torus_for_genus_one():
-    assert rerun.success(row("a red cube", 0.01, 0.01, 0.03))
-    assert not rerun.success(row("a red cube", 0.01, 0.01, 0.0301))
-    assert not rerun.success(row("a red torus", 0.01, 0.01, 0.01))  # genus 0
-    assert rerun.success(row("a red torus", 0.01, 0.01, 0.01, genus=1))
-    assert not rerun.success(row("a red donut", 0.01, 0.01, 0.01))  # a synonym is the same shape
-    assert not rerun.success(row("a red cube", 0.01, 0.01, 0.01, colour_right=False))
+    from meshfusion.eval.bench import plain_prompt_success
+
+    assert plain_prompt_success(row("a red cube", 0.01, 0.01, 0.03))
+    assert not plain_prompt_success(row("a red cube", 0.01, 0.01, 0.0301))
+    assert not plain_prompt_success(row("a red torus", 0.01, 0.01, 0.01))  # genus 0
+    assert plain_prompt_success(row("a red torus", 0.01, 0.01, 0.01, genus=1))
+    assert not plain_prompt_success(row("a red donut", 0.01, 0.01, 0.01))  # a synonym is the same shape
+    assert not plain_prompt_success(row("a red cube", 0.01, 0.01, 0.01, colour_right=False))
 
 
 def test_table_counts_by_shape():

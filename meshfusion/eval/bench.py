@@ -120,6 +120,15 @@ def run_chain_safely(job: Job) -> list[dict]:
                  "tags": list(job.tags), "returncode": -1, "error": f"{type(e).__name__}: {e}".splitlines()[0]} for c in job.chain.combos]
 
 
+def plain_prompt_success(row: dict) -> bool:
+    """Issue 5's success for a scored run of a plain toy prompt: it ran, Chamfer-L1 ≤ 0.03, the evaluator
+    names the shape and the colour, and a torus has genus 1."""
+    from meshfusion.prompt import parse_toy_prompt
+
+    return (row.get("returncode") == 0 and (row.get("chamfer_l1") or 1) <= 0.03 and bool(row.get("shape_right"))
+            and bool(row.get("colour_right")) and (parse_toy_prompt(row["prompt"]).shape != "torus" or row.get("genus") == 1))
+
+
 def copy_stage1_run(source: Path, dest: Path, seed: int) -> str:
     """A fresh ``dest`` with a run folder's run.json and stage1/, the run's seed set to ``seed`` and its
     threads to 1 (so that stages 2 and 3 can run there again); returns the prompt."""
