@@ -325,6 +325,7 @@ def cmd_clean(args: argparse.Namespace) -> int:
         max_faces=args.max_faces,
         min_component_fraction=args.min_component_fraction,
         planar=planar_settings(not args.no_flatten, defaults.planar_angle_deg, defaults.planar_max_move, not args.no_polyhedron),
+        refit=defaults.refit_vertices and not args.no_refit,
     )
     mesh_io.export_mesh(result.mesh, dst)
     report_path = dst.with_name(dst.stem + ".quality.json")
@@ -467,6 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="do not flatten the mesh's flat sides before simplifying (stage3.flatten_planes=false)")
     clean.add_argument("--no-polyhedron", action="store_true",
                        help="never replace the mesh by the convex polyhedron its flat sides close (stage3.polyhedron_from_planes=false)")
+    clean.add_argument("--no-refit", action="store_true",
+                       help="keep the simplified mesh's vertices where simplification left them (stage3.refit_vertices=false)")
     clean.set_defaults(func=cmd_clean)
 
     ev = sub.add_parser("eval", help="score a run: accuracy against the toy ground truth, mesh quality, capacity, timings")

@@ -223,6 +223,13 @@ class Stage3Config:
     the surface no flat side covers may close it (a rounded-off bottom). Its mean distance keeps
     that bound, but single points may differ by up to twice planar_max_move: a small knob on a box
     is lost (turn this off for such meshes). Needs flatten_planes (docs/stage3_flatten.md)."""
+    refit_vertices: bool = True
+    """After simplification, move the vertices (faces unchanged) so that the simplified surface lies
+    on the dense one on average instead of inside it (meshfusion.mesh.refit; vertices on a flat side
+    stay on its plane; the polyhedron is left as it is). Simplification's chords put a 290-face sphere
+    about 0.0015 inside stage 2's mesh; refitted, it is as near the truth as stage 2's mesh. On the
+    forty-first session's 42 default stage-2 meshes (seed 1) it lowered Chamfer-L1 after stage 3 by
+    0.0005 on average, on 24 by more than 0.0001 and raised it on none (docs/stage3_flatten.md)."""
 
 
 @dataclass

@@ -44,6 +44,7 @@ class MeshCleanupStage:
             min_component_fraction=self.cfg.min_component_fraction,
             planar=planar_settings(self.cfg.flatten_planes, self.cfg.planar_angle_deg, self.cfg.planar_max_move,
                                    self.cfg.polyhedron_from_planes),
+            refit=self.cfg.refit_vertices,
         )
         self.mesh = result.mesh
         # Through JSON once so the report is what a checkpoint round trip gives back.

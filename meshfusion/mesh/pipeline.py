@@ -22,6 +22,8 @@ from meshfusion.mesh.simplify import ErrorProbe, error_bounded_simplify
 
 
 SEARCH_SAFETY = 0.85
+REFIT_SHARES = (1.0, 0.5, 0.25)  # the parts of the refit's move tried in turn until one is within the bounds
+REFIT_UNDO_ROUNDS = 4  # rounds of putting back the corners of faces that the refit made cross others
 
 
 @dataclass(frozen=True)
@@ -424,6 +426,7 @@ def clean_mesh(
     max_faces: int | None = None,
     min_component_fraction: float = 0.02,
     planar: PlanarSettings | None = None,
+    refit: bool = False,
 ) -> CleanResult:
     """Clean, make manifold and simplify `mesh` (a trimesh.Trimesh).
 
@@ -446,7 +449,7 @@ def clean_mesh(
     """
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
-        return fit_colours(first, max_faces)
+        return fit_colours(refit_result(first, max_error) if refit else first, max_faces)
     poly_settings = dataclasses.replace(planar, max_deviation=planar.polyhedron_max_deviation)
     poly_sides = find_flat_sides(first, poly_settings) if planar.polyhedron else None
     if poly_sides is None:
@@ -468,7 +471,7 @@ def clean_mesh(
     flat, planar_report = flatten_planar_regions(first, sides, planar)
     first.report["planar"] = planar_report
     if flat is None:
-        return fit_colours(first, max_faces)
+        return fit_colours(refit_result(first, max_error) if refit else first, max_faces)
     second = clean_and_simplify(flat, max_error, max_faces, 0.0)
     report = first.report | {
         "faces_before_flattening": first.report["faces_out"],
@@ -478,7 +481,95 @@ def clean_mesh(
         "hausdorff_vs_flattened_relative": second.report["hausdorff_vs_cleaned_relative"],
     }
     report["seconds"] = {k: v + second.report["seconds"].get(k, 0.0) for k, v in first.report["seconds"].items()}
-    return fit_colours(CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned), max_faces)
+    result = CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned)
+    return fit_colours(refit_result(result, max_error, sides) if refit else result, max_faces)
+
+
+def flattened_dense(sides: FlatSides) -> np.ndarray:
+    """[V, 3] the dense mesh's vertices with those of one flat side's faces put onto its plane (a
+    vertex beside two sides stays where it is)."""
+    v = sides.vertices.copy()
+    region = np.full(len(v), -1, dtype=np.int64)
+    count = np.zeros(len(v), dtype=np.int64)
+    for k in range(3):
+        vk, rk = sides.faces[:, k], sides.face_region
+        on = rk >= 0
+        first_time = on & (region[vk] == -1)
+        region[vk[first_time]] = rk[first_time]
+        np.add.at(count, vk[on & (region[vk] != rk)], 1)
+    one = (region >= 0) & (count == 0)
+    n, d = sides.planes[region[one], :3], sides.planes[region[one], 3]
+    v[one] -= ((v[one] * n).sum(axis=1) - d)[:, None] * n
+    return v
+
+
+def refit_result(result: CleanResult, max_error: float, sides: "FlatSides | None" = None) -> CleanResult:
+    """`result` with its simplified mesh's vertices refitted to the cleaned (dense) mesh
+    (meshfusion.mesh.refit), the faces unchanged. Where `sides` are given (the flattened path),
+    the reference is the dense mesh with its flat sides put onto their planes, and the vertices on
+    a plane move only within it. Kept only where the mesh is still a closed oriented manifold
+    without self-intersections, its two-sided mean distance to the reference went down, and its
+    Hausdorff distance to it stays within max_error of the diagonal (or within what it was, where
+    flattening had already taken it further); report["refit"] says what was done."""
+    import trimesh
+
+    from meshfusion.mesh.refit import mean_distance, refit_to_surface
+
+    t0 = time.perf_counter()
+    v, f = np.asarray(result.mesh.vertices, dtype=np.float64), np.asarray(result.mesh.faces, dtype=np.int64)
+    dense_v = np.asarray(result.cleaned.vertices, dtype=np.float64)
+    dense_f = np.asarray(result.cleaned.faces, dtype=np.int64)
+    planes = None
+    if sides is not None:  # flattened: the reference's flat sides flat too, and the vertices on them stay there
+        planes, dense_v = sides.planes, flattened_dense(sides)
+    fit = refit_to_surface(v, f, dense_v, dense_f, planes=planes)
+    report = {"mean_distance_before": fit.mean_distance_before, "mean_distance_after": fit.mean_distance_after,
+              "max_move": fit.max_move, "accepted": False}
+    # Faces that now cross others (folded slivers: the simplification leaves a few triangles with
+    # edges of 1e-5 of the diagonal, and their corners move apart) get their corners back where
+    # they were, a few rounds, until none crosses.
+    fitted, kept_back = fit.vertices.copy(), np.zeros(len(v), dtype=bool)
+    for _ in range(REFIT_UNDO_ROUNDS):
+        pairs = self_intersecting_pairs(fitted, f)
+        if len(pairs) == 0:
+            break
+        undo = np.unique(f[pairs.ravel()])
+        fitted[undo], kept_back[undo] = v[undo], True
+    report["vertices_kept_back"] = int(kept_back.sum())
+    diag = float(np.linalg.norm(np.ptp(dense_v, axis=0)))
+    probe = ErrorProbe(dense_v, dense_f)
+    bound = max(max_error * diag, probe(v, f)) if planes is not None else max_error * diag
+    moved = fitted
+    for share in REFIT_SHARES:  # the whole move, else a part of it where the whole one is too far somewhere
+        moved = v + share * (fitted - v)
+        report["share"] = share
+        if share < 1.0 or kept_back.any():
+            report["mean_distance_after"] = mean_distance(moved, f, dense_v, dense_f)
+        if not report["mean_distance_after"] < fit.mean_distance_before:
+            report["reason"] = "no closer"
+        elif not _valid_final(moved, f):
+            report["reason"] = "not a valid closed manifold"
+        else:
+            report["hausdorff_vs_cleaned"] = probe(moved, f, stop_above=bound)
+            if report["hausdorff_vs_cleaned"] <= bound:
+                report["accepted"] = True
+                report.pop("reason", None)
+                break
+            report["reason"] = "beyond the error bound"
+    fitted = moved
+    out = dict(result.report)
+    seconds = dict(out.get("seconds", {}))
+    seconds["refit"] = time.perf_counter() - t0
+    seconds["total"] = seconds.get("total", 0.0) + seconds["refit"]
+    out["seconds"], out["refit"] = seconds, report
+    if not report["accepted"]:
+        return CleanResult(mesh=result.mesh, report=out, cleaned=result.cleaned)
+    if sides is None:  # the Hausdorff distance to the cleaned mesh is the refitted mesh's now
+        diag = float(out.get("bbox_diagonal", 0.0))
+        out["hausdorff_vs_cleaned"] = report["hausdorff_vs_cleaned"]
+        out["hausdorff_vs_cleaned_relative"] = report["hausdorff_vs_cleaned"] / diag if diag > 0 else 0.0
+    mesh = trimesh.Trimesh(fitted, f, vertex_colors=_vertex_colors(result.mesh), process=False)
+    return CleanResult(mesh=mesh, report=out, cleaned=result.cleaned)
 
 
 def fit_colours(result: CleanResult, max_faces: int | None) -> CleanResult:

@@ -1,0 +1,87 @@
+"""Refitting a simplified mesh's vertices to the dense surface (meshfusion.mesh.refit), on hand-made
+cases with known answers: an inscribed polyhedron of a sphere, a cylinder whose caps must stay flat,
+a cube's corner and edge vertices, and clean_mesh with and without it."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from meshfusion.mesh.pipeline import clean_mesh, is_closed_oriented_manifold, planar_settings
+from meshfusion.mesh.refit import _vertex_bases, mean_distance, refit_to_surface
+
+
+def _sphere_distance(mesh: trimesh.Trimesh, n: int = 20000) -> float:
+    """Mean distance of surface samples to the unit sphere (exact: | |p| - 1 |)."""
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=0)
+    return float(np.abs(np.linalg.norm(pts, axis=1) - 1.0).mean())
+
+
+def test_an_inscribed_polyhedron_is_moved_out_onto_the_sphere():
+    dense = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    coarse = trimesh.creation.icosphere(subdivisions=1, radius=1.0)  # 80 faces, its vertices on the sphere
+    fit = refit_to_surface(coarse.vertices, coarse.faces, dense.vertices, dense.faces)
+    radii = np.linalg.norm(fit.vertices, axis=1)
+    # the faces were chords, wholly inside: the best fit straddles the sphere, so every vertex goes out
+    assert (radii > 1.0).all()
+    assert fit.mean_distance_after < 0.6 * fit.mean_distance_before
+    refitted = trimesh.Trimesh(fit.vertices, coarse.faces, process=False)
+    assert _sphere_distance(refitted) < 0.6 * _sphere_distance(coarse)
+    assert np.isclose(fit.mean_distance_after, mean_distance(fit.vertices, coarse.faces, dense.vertices, dense.faces))
+
+
+def test_vertices_not_movable_stay_and_the_others_move():
+    dense = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    coarse = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
+    movable = np.ones(len(coarse.vertices), dtype=bool)
+    movable[:12] = False  # the icosahedron's own corners
+    fit = refit_to_surface(coarse.vertices, coarse.faces, dense.vertices, dense.faces, movable=movable)
+    assert np.array_equal(fit.vertices[:12], coarse.vertices[:12])
+    assert (np.linalg.norm(fit.vertices[12:] - coarse.vertices[12:], axis=1) > 1e-4).all()
+
+
+def test_a_cylinder_s_cap_vertices_stay_on_their_planes():
+    dense = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=96)
+    coarse = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=8)  # its sides inside the dense ones
+    planes = np.array([[0, 0, 1, 0.5], [0, 0, -1, 0.5]], dtype=np.float64)
+    fit = refit_to_surface(coarse.vertices, coarse.faces, dense.vertices, dense.faces, planes=planes)
+    z0, z1 = coarse.vertices[:, 2], fit.vertices[:, 2]
+    on_cap = np.isclose(np.abs(z0), 0.5)
+    assert on_cap.sum() >= 16
+    assert np.allclose(z1[on_cap], z0[on_cap], atol=1e-9)  # moved within the caps only
+    rim = on_cap & (np.hypot(coarse.vertices[:, 0], coarse.vertices[:, 1]) > 0.5)
+    assert (np.hypot(fit.vertices[rim, 0], fit.vertices[rim, 1]) > 1.0).all()  # and outwards, onto the side
+    assert fit.mean_distance_after < fit.mean_distance_before
+
+
+def test_directions_a_vertex_may_move_in_on_none_one_two_and_three_planes():
+    planes = np.array([[1, 0, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1]], dtype=np.float64)  # x = 1, y = 1, z = 1
+    v = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+    bases = _vertex_bases(v, planes, np.ones(4, dtype=bool), tol=1e-9)
+    assert [b.shape[1] for b in bases] == [3, 2, 1, 0]
+    assert np.allclose(np.abs(bases[2][:, 0]), [1, 0, 0])  # on y = 1 and z = 1: along x only
+    assert np.allclose(bases[1][2], 0)  # on z = 1: no z component
+    assert _vertex_bases(v, planes, np.zeros(4, dtype=bool), tol=1e-9)[0].shape == (3, 0)
+
+
+def test_clean_mesh_refit_brings_a_simplified_sphere_nearer_the_truth():
+    dense = trimesh.creation.icosphere(subdivisions=5, radius=1.0)  # 20k faces
+    plain = clean_mesh(dense, max_error=0.01, planar=planar_settings(True, 20.0, 0.05, True))
+    refit = clean_mesh(dense, max_error=0.01, planar=planar_settings(True, 20.0, 0.05, True), refit=True)
+    assert "refit" not in plain.report
+    assert refit.report["refit"]["accepted"], refit.report["refit"]
+    assert len(refit.mesh.faces) == len(plain.mesh.faces)
+    assert np.array_equal(refit.mesh.faces, plain.mesh.faces)
+    assert is_closed_oriented_manifold(np.asarray(refit.mesh.vertices), np.asarray(refit.mesh.faces))
+    # (half the move here: the whole one would take one vertex beyond the 1% bound)
+    assert _sphere_distance(refit.mesh) < 0.8 * _sphere_distance(plain.mesh)
+    diag = refit.report["bbox_diagonal"]
+    assert refit.report["hausdorff_vs_cleaned"] <= 0.01 * diag
+
+
+def test_clean_mesh_leaves_a_box_s_polyhedron_as_it_is():
+    dense = trimesh.creation.box(extents=(1, 1, 1)).subdivide().subdivide().subdivide()
+    out = clean_mesh(dense, max_error=0.01, planar=planar_settings(True, 20.0, 0.05, True), refit=True)
+    assert out.report["polyhedron"]["accepted"]
+    assert "refit" not in out.report
+    assert len(out.mesh.faces) == 12
