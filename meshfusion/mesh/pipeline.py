@@ -235,15 +235,17 @@ class FlatSides:
     least_squares_planes: np.ndarray | None = None  # [R, 4] the planes before soft-rimmed ones were settled (None: none were)
 
 
-def find_flat_sides(first: CleanResult, settings: PlanarSettings) -> FlatSides:
+def find_flat_sides(first: CleanResult, settings: PlanarSettings, normals: np.ndarray | None = None) -> FlatSides:
     """The flat sides of `first.cleaned`: regions, planes (soft-rimmed ones settled inward) and the
-    faces beside them that join them."""
+    faces beside them that join them. normals [F, 3]: planar.smoothed_normals of `first.cleaned`,
+    where the caller has them already."""
     from meshfusion.mesh import planar as pl
 
     dense_v = np.asarray(first.cleaned.vertices, dtype=np.float64)
     dense_f = np.asarray(first.cleaned.faces, dtype=np.int64)
     diag = float(np.linalg.norm(dense_v.max(axis=0) - dense_v.min(axis=0)))
-    normals = pl.smoothed_normals(dense_v, dense_f)  # once, for finding and for growing the regions
+    if normals is None:  # once, for finding and for growing the regions
+        normals = pl.smoothed_normals(dense_v, dense_f)
     dense_region, planes = pl.find_planar_regions(
         dense_v, dense_f, settings.max_angle_deg, settings.min_area_fraction, settings.max_deviation * diag, normals=normals
     )
@@ -450,12 +452,18 @@ def clean_mesh(
     first = clean_and_simplify(mesh, max_error, max_faces, min_component_fraction)
     if planar is None:
         return fit_colours(refit_result(first, max_error) if refit else first, max_faces)
+    from meshfusion.mesh import planar as pl
+
+    t0 = time.perf_counter()
+    normals = pl.smoothed_normals(np.asarray(first.cleaned.vertices, dtype=np.float64), np.asarray(first.cleaned.faces, dtype=np.int64))
     poly_settings = dataclasses.replace(planar, max_deviation=planar.polyhedron_max_deviation)
-    poly_sides = find_flat_sides(first, poly_settings) if planar.polyhedron else None
+    poly_sides = find_flat_sides(first, poly_settings, normals) if planar.polyhedron else None
     if poly_sides is None:
         first.report["polyhedron"] = {"accepted": False, "reason": "turned off"}
     else:
         poly, first.report["polyhedron"] = polyhedron_of_flat_sides(first, poly_sides, max(max_error, POLYHEDRON_MIN_ERROR), 2 * planar.max_move, max_faces)
+        _add_seconds(first.report, "flat_sides", time.perf_counter() - t0)
+        t0 = time.perf_counter()
         if poly is not None:
             haus = first.report["polyhedron"]["hausdorff_relative"]
             report = first.report | {
@@ -467,9 +475,10 @@ def clean_mesh(
                 "hausdorff_vs_cleaned_relative": haus,
             }
             return fit_colours(CleanResult(mesh=poly, report=report, cleaned=first.cleaned), max_faces)
-    sides = poly_sides if poly_sides is not None and poly_settings == planar else find_flat_sides(first, planar)
+    sides = poly_sides if poly_sides is not None and poly_settings == planar else find_flat_sides(first, planar, normals)
     flat, planar_report = flatten_planar_regions(first, sides, planar)
     first.report["planar"] = planar_report
+    _add_seconds(first.report, "flat_sides", time.perf_counter() - t0)
     if flat is None:
         return fit_colours(refit_result(first, max_error) if refit else first, max_faces)
     second = clean_and_simplify(flat, max_error, max_faces, 0.0)
@@ -483,6 +492,13 @@ def clean_mesh(
     report["seconds"] = {k: v + second.report["seconds"].get(k, 0.0) for k, v in first.report["seconds"].items()}
     result = CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned)
     return fit_colours(refit_result(result, max_error, sides) if refit else result, max_faces)
+
+
+def _add_seconds(report: dict, step: str, seconds: float) -> None:
+    """Adds `seconds` to report["seconds"][step] and to its total."""
+    spent = report.setdefault("seconds", {})
+    spent[step] = spent.get(step, 0.0) + seconds
+    spent["total"] = spent.get("total", 0.0) + seconds
 
 
 def flattened_dense(sides: FlatSides) -> np.ndarray:

@@ -20,6 +20,7 @@ when it lies within the error bound of the mesh.
 from __future__ import annotations
 
 import itertools
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -159,23 +160,29 @@ def find_planar_regions(
     face_region = np.full(len(faces), -1, dtype=np.int64)
     tried = np.zeros(len(faces), dtype=bool)  # faces of a grown region (kept or not): no longer seeds
     planes: list[np.ndarray] = []
-    for seed in np.argsort(-agreement, kind="stable"):
-        if tried[seed] or face_region[seed] >= 0:
+    # The growth is a breadth-first search in Python, face by face: on plain lists and floats, not
+    # numpy scalars, it is about ten times faster (a 300k-face mesh took 12 s a call on numpy scalars).
+    nx, ny, nz = (normals[:, k].tolist() for k in range(3))
+    weight = areas.tolist()
+    starts, adjacent = indptr.tolist(), neighbours.tolist()
+    kept = [False] * len(faces)  # face_region >= 0, as a list
+    for seed in np.argsort(-agreement, kind="stable").tolist():
+        if tried[seed] or kept[seed]:
             continue
         members = [seed]
-        in_region = {int(seed)}
-        normal_sum = normals[seed] * areas[seed]
+        in_region = {seed}
+        sx, sy, sz = nx[seed] * weight[seed], ny[seed] * weight[seed], nz[seed] * weight[seed]
         queue = deque([seed])
         while queue:
             f = queue.popleft()
-            mean = normal_sum / max(float(np.linalg.norm(normal_sum)), 1e-30)
-            for g in neighbours[indptr[f] : indptr[f + 1]]:
-                g = int(g)
-                if g in in_region or face_region[g] >= 0 or float(normals[g] @ mean) < cos_max:
+            length = max(math.sqrt(sx * sx + sy * sy + sz * sz), 1e-30)
+            mx, my, mz = sx / length, sy / length, sz / length
+            for g in adjacent[starts[f] : starts[f + 1]]:
+                if g in in_region or kept[g] or nx[g] * mx + ny[g] * my + nz[g] * mz < cos_max:
                     continue
                 in_region.add(g)
                 members.append(g)
-                normal_sum = normal_sum + normals[g] * areas[g]
+                sx, sy, sz = sx + nx[g] * weight[g], sy + ny[g] * weight[g], sz + nz[g] * weight[g]
                 queue.append(g)
         members_arr = np.asarray(members, dtype=np.int64)
         tried[members_arr] = True
@@ -183,12 +190,15 @@ def find_planar_regions(
             continue
         region_faces = faces[members_arr]
         points = vertices[np.unique(region_faces.ravel())]
+        normal_sum = np.array([sx, sy, sz])
         normal, offset = fit_plane(points, normal_sum)
         if bowing(points, normal, offset) > max_deviation:
             continue  # curved: its best-fitting paraboloid bows out further than the bound
         if solidity(vertices, region_faces, normal) < MIN_SOLIDITY:
             continue  # a crescent or a ring (a strip along a torus's front): not a flat side
         face_region[members_arr] = len(planes)
+        for g in members:
+            kept[g] = True
         planes.append(np.append(normal, offset))
     return drop_shallow_creases(face_region, np.asarray(planes, dtype=np.float64).reshape(-1, 4), owner, neighbours, 2 * max_angle_deg)
 
