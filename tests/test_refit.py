@@ -4,11 +4,18 @@ a cube's corner and edge vertices, and clean_mesh with and without it."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import trimesh
 
+from meshfusion.mesh.distance import chamfer_l1, hausdorff
 from meshfusion.mesh.pipeline import clean_mesh, is_closed_oriented_manifold, planar_settings
 from meshfusion.mesh.refit import _vertex_bases, mean_distance, refit_to_surface
+
+sys.path.insert(0, str(Path(__file__).parent))
+from mesh_corpus import marching_cubes_mesh  # noqa: E402
 
 
 def _sphere_distance(mesh: trimesh.Trimesh, n: int = 20000) -> float:
@@ -73,10 +80,34 @@ def test_clean_mesh_refit_brings_a_simplified_sphere_nearer_the_truth():
     assert len(refit.mesh.faces) == len(plain.mesh.faces)
     assert np.array_equal(refit.mesh.faces, plain.mesh.faces)
     assert is_closed_oriented_manifold(np.asarray(refit.mesh.vertices), np.asarray(refit.mesh.faces))
-    # (half the move here: the whole one would take one vertex beyond the 1% bound)
+    # half the move here: the whole one would take a vertex beyond the search's aim (85% of the bound)
+    assert refit.report["refit"]["share"] == 0.5
     assert _sphere_distance(refit.mesh) < 0.8 * _sphere_distance(plain.mesh)
     diag = refit.report["bbox_diagonal"]
-    assert refit.report["hausdorff_vs_cleaned"] <= 0.01 * diag
+    assert hausdorff(refit.mesh, dense, n=100000) <= 0.01 * diag  # measured apart from the refit's own probe
+    moved = np.linalg.norm(np.asarray(refit.mesh.vertices) - np.asarray(plain.mesh.vertices), axis=1).max()
+    assert np.isclose(refit.report["refit"]["max_move"], moved)
+
+
+def _cylinder_sdf(p: np.ndarray) -> np.ndarray:
+    """p [..., 3] -> signed distance [...] to a cylinder of radius 0.5 and height 0.9 along z."""
+    q, h = np.hypot(p[..., 0], p[..., 1]) - 0.5, np.abs(p[..., 2]) - 0.45
+    return np.minimum(np.maximum(q, h), 0) + np.hypot(np.maximum(q, 0), np.maximum(h, 0))
+
+
+def test_clean_mesh_refit_keeps_a_flattened_cylinder_s_caps_flat():
+    dense = marching_cubes_mesh(_cylinder_sdf, 64)  # rounded rims, as SDS gives them
+    settings = planar_settings(True, 20.0, 0.05, False)  # no polyhedron: the flattened path
+    plain = clean_mesh(dense, max_error=0.005, planar=settings)
+    refit = clean_mesh(dense, max_error=0.005, planar=settings, refit=True)
+    assert plain.report["planar"]["regions"] == 2 and refit.report["refit"]["accepted"], refit.report["refit"]
+    assert np.array_equal(refit.mesh.faces, plain.mesh.faces)
+    z0, z1 = np.asarray(plain.mesh.vertices)[:, 2], np.asarray(refit.mesh.vertices)[:, 2]
+    top, bottom = np.median(z0[z0 > 0.4]), np.median(z0[z0 < -0.4])  # the flattened (and levelled) caps
+    on_cap = np.isclose(z0, top, atol=2e-4) | np.isclose(z0, bottom, atol=2e-4)  # within PLANE_TOLERANCE of the diagonal
+    assert on_cap.sum() >= 8
+    assert np.allclose(z1[on_cap], z0[on_cap], atol=1e-9)
+    assert chamfer_l1(refit.mesh, dense) < chamfer_l1(plain.mesh, dense)
 
 
 def test_clean_mesh_leaves_a_box_s_polyhedron_as_it_is():

@@ -215,6 +215,21 @@ def test_clean_command(in_process, tmp_path):
     assert not (tmp_path / "o.glb").exists() and not (tmp_path / "o.txt").exists()
 
 
+def test_clean_command_refits_unless_told_not_to(in_process, tmp_path):
+    trimesh.creation.icosphere(subdivisions=5, radius=1.0).export(tmp_path / "ball.ply")
+    code, _, err = in_process("clean", "ball.ply", "-o", "refit.ply", "--max-error", "0.003")
+    assert code == 0, err
+    code, _, err = in_process("clean", "ball.ply", "-o", "plain.ply", "--max-error", "0.003", "--no-refit")
+    assert code == 0, err
+    refit = json.loads((tmp_path / "refit.quality.json").read_text())
+    assert refit["refit"]["accepted"] and "refit" not in json.loads((tmp_path / "plain.quality.json").read_text())
+    off = []  # mean distance of surface samples to the true sphere, without and with the refit
+    for name in ("plain.ply", "refit.ply"):
+        points, _ = trimesh.sample.sample_surface(trimesh.load(tmp_path / name, process=False), 20000, seed=0)
+        off.append(np.abs(np.linalg.norm(points, axis=1) - 1.0).mean())
+    assert off[1] < 0.8 * off[0]
+
+
 def test_clean_command_flattens_flat_sides_unless_told_not_to(in_process, tmp_path):
     cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     for _ in range(4):

@@ -519,28 +519,34 @@ def flattened_dense(sides: FlatSides) -> np.ndarray:
     return v
 
 
-def refit_result(result: CleanResult, max_error: float, sides: "FlatSides | None" = None) -> CleanResult:
+def refit_result(result: CleanResult, max_error: float, sides: FlatSides | None = None) -> CleanResult:
     """`result` with its simplified mesh's vertices refitted to the cleaned (dense) mesh
     (meshfusion.mesh.refit), the faces unchanged. Where `sides` are given (the flattened path),
     the reference is the dense mesh with its flat sides put onto their planes, and the vertices on
     a plane move only within it. Kept only where the mesh is still a closed oriented manifold
     without self-intersections, its two-sided mean distance to the reference went down, and its
-    Hausdorff distance to it stays within max_error of the diagonal (or within what it was, where
-    flattening had already taken it further); report["refit"] says what was done."""
+    Hausdorff distance to the reference (ErrorProbe) stays within what the simplification search
+    aims at (SEARCH_SAFETY of max_error of the diagonal), or within what it was before, where that is
+    more (flattening may have taken it further); else half the move is tried, then a quarter.
+    report["refit"] says what was done: its hausdorff_vs_reference and max_move are the accepted
+    mesh's. A mesh that simplification left as it was is not refitted."""
     import trimesh
 
     from meshfusion.mesh.refit import mean_distance, refit_to_surface
 
     t0 = time.perf_counter()
-    v, f = np.asarray(result.mesh.vertices, dtype=np.float64), np.asarray(result.mesh.faces, dtype=np.int64)
-    dense_v = np.asarray(result.cleaned.vertices, dtype=np.float64)
-    dense_f = np.asarray(result.cleaned.faces, dtype=np.int64)
+    v, f = np.asarray(result.mesh.vertices, dtype=np.float64), np.asarray(result.mesh.faces, dtype=np.int64)  # [V, 3], [F, 3]
+    dense_v = np.asarray(result.cleaned.vertices, dtype=np.float64)  # [Vd, 3]
+    dense_f = np.asarray(result.cleaned.faces, dtype=np.int64)  # [Fd, 3]
+    out = dict(result.report)
+    if len(f) >= len(dense_f):
+        out["refit"] = {"accepted": False, "reason": "not simplified"}
+        return CleanResult(mesh=result.mesh, report=out, cleaned=result.cleaned)
     planes = None
     if sides is not None:  # flattened: the reference's flat sides flat too, and the vertices on them stay there
         planes, dense_v = sides.planes, flattened_dense(sides)
     fit = refit_to_surface(v, f, dense_v, dense_f, planes=planes)
-    report = {"mean_distance_before": fit.mean_distance_before, "mean_distance_after": fit.mean_distance_after,
-              "max_move": fit.max_move, "accepted": False}
+    report = {"mean_distance_before": fit.mean_distance_before, "accepted": False}
     # Faces that now cross others (folded slivers: the simplification leaves a few triangles with
     # edges of 1e-5 of the diagonal, and their corners move apart) get their corners back where
     # they were, a few rounds, until none crosses.
@@ -554,37 +560,37 @@ def refit_result(result: CleanResult, max_error: float, sides: "FlatSides | None
     report["vertices_kept_back"] = int(kept_back.sum())
     diag = float(np.linalg.norm(np.ptp(dense_v, axis=0)))
     probe = ErrorProbe(dense_v, dense_f)
-    bound = max(max_error * diag, probe(v, f)) if planes is not None else max_error * diag
-    moved = fitted
+    bound = max(SEARCH_SAFETY * max_error * diag, probe(v, f))
+    accepted = None
     for share in REFIT_SHARES:  # the whole move, else a part of it where the whole one is too far somewhere
         moved = v + share * (fitted - v)
-        report["share"] = share
-        if share < 1.0 or kept_back.any():
-            report["mean_distance_after"] = mean_distance(moved, f, dense_v, dense_f)
-        if not report["mean_distance_after"] < fit.mean_distance_before:
+        after = fit.mean_distance_after if share == 1.0 and not kept_back.any() else mean_distance(moved, f, dense_v, dense_f)
+        if not after < fit.mean_distance_before:
             report["reason"] = "no closer"
         elif not _valid_final(moved, f):
             report["reason"] = "not a valid closed manifold"
         else:
-            report["hausdorff_vs_cleaned"] = probe(moved, f, stop_above=bound)
-            if report["hausdorff_vs_cleaned"] <= bound:
-                report["accepted"] = True
+            haus = probe(moved, f, stop_above=bound)
+            if haus <= bound:
+                accepted = moved
+                report |= {"accepted": True, "share": share, "mean_distance_after": after, "hausdorff_vs_reference": haus,
+                           "max_move": float(np.linalg.norm(moved - v, axis=1).max())}
                 report.pop("reason", None)
                 break
             report["reason"] = "beyond the error bound"
-    fitted = moved
-    out = dict(result.report)
     seconds = dict(out.get("seconds", {}))
     seconds["refit"] = time.perf_counter() - t0
     seconds["total"] = seconds.get("total", 0.0) + seconds["refit"]
     out["seconds"], out["refit"] = seconds, report
-    if not report["accepted"]:
+    if accepted is None:
         return CleanResult(mesh=result.mesh, report=out, cleaned=result.cleaned)
-    if sides is None:  # the Hausdorff distance to the cleaned mesh is the refitted mesh's now
-        diag = float(out.get("bbox_diagonal", 0.0))
-        out["hausdorff_vs_cleaned"] = report["hausdorff_vs_cleaned"]
-        out["hausdorff_vs_cleaned_relative"] = report["hausdorff_vs_cleaned"] / diag if diag > 0 else 0.0
-    mesh = trimesh.Trimesh(fitted, f, vertex_colors=_vertex_colors(result.mesh), process=False)
+    if sides is None:  # the reference is the cleaned mesh: its Hausdorff distance is the refitted mesh's now
+        out["hausdorff_vs_cleaned"] = report["hausdorff_vs_reference"]
+        out["hausdorff_vs_cleaned_relative"] = report["hausdorff_vs_reference"] / diag if diag > 0 else 0.0
+    else:  # against the flattened mesh it was measured before the refit: no longer this mesh's
+        out.pop("hausdorff_vs_flattened", None)
+        out.pop("hausdorff_vs_flattened_relative", None)
+    mesh = trimesh.Trimesh(accepted, f, vertex_colors=_vertex_colors(result.mesh), process=False)
     return CleanResult(mesh=mesh, report=out, cleaned=result.cleaned)
 
 

@@ -22,6 +22,9 @@ REFIT_SAMPLES = 20000  # samples per surface and round
 # Damping towards the current positions, as a fraction of the mean diagonal of the normal equations:
 # it keeps a vertex that few samples see (a sliver's) from drifting along the surface.
 REFIT_DAMPING = 0.05
+# A vertex this near a plane (a fraction of the mesh's diagonal) is on it: after flattening and the
+# second simplification, flat sides' vertices lie up to 1e-4 of the diagonal off their planes.
+PLANE_TOLERANCE = 2e-4
 
 
 @dataclass
@@ -33,7 +36,8 @@ class RefitResult:
 
 
 def _bary_rows(faces: np.ndarray, face_ids: np.ndarray, bary: np.ndarray, n_vertices: int):
-    """The sparse [n, V] matrix whose row i gives sample i as its face's barycentric blend."""
+    """The sparse [n, V] matrix whose row i gives sample i (face_ids [n], bary [n, 3] in faces [F, 3])
+    as its face's barycentric blend of the vertices."""
     import scipy.sparse as sp
 
     n = len(face_ids)
@@ -48,7 +52,8 @@ def _uniform_bary(n: int, rng: np.random.Generator) -> np.ndarray:
 
 def two_sided_mean_distance(v: np.ndarray, f: np.ndarray, dense: SurfaceQuery, dense_points: np.ndarray,
                             n: int = REFIT_SAMPLES, seed: int = 0) -> float:
-    """Mean of the two one-sided mean distances between (v, f) and the dense surface."""
+    """Mean of the two one-sided mean distances between (v [V, 3], f [F, 3]) and the dense surface
+    (its query, and dense_points [N, 3] sampled on it)."""
     to_coarse = SurfaceQuery(v, f).distances(dense_points)
     to_dense = dense.distances(sample_surface(v, f, n, seed))
     return float(0.5 * (to_coarse.mean() + to_dense.mean()))
@@ -78,7 +83,8 @@ def _vertex_bases(v: np.ndarray, planes: np.ndarray | None, movable: np.ndarray,
 
 def mean_distance(v: np.ndarray, f: np.ndarray, dense_v: np.ndarray, dense_f: np.ndarray,
                   n: int = REFIT_SAMPLES, seed: int = 0) -> float:
-    """two_sided_mean_distance with the dense mesh's samples and query made here (seeded as in refit_to_surface)."""
+    """two_sided_mean_distance of (v [V, 3], f [F, 3]) to (dense_v [Vd, 3], dense_f [Fd, 3]), its
+    samples and query made here (seeded as in refit_to_surface)."""
     dense = SurfaceQuery(dense_v, dense_f)
     return two_sided_mean_distance(v, f, dense, sample_surface(dense_v, dense_f, n, seed), n, seed + 1)
 
@@ -98,7 +104,7 @@ def refit_to_surface(v: np.ndarray, f: np.ndarray, dense_v: np.ndarray, dense_f:
     f = np.asarray(f, dtype=np.int64)
     movable = np.ones(len(v), dtype=bool) if movable is None else np.asarray(movable, dtype=bool)
     diag = float(np.linalg.norm(np.ptp(v, axis=0))) if len(v) else 0.0
-    bases = _vertex_bases(v, planes, movable, 1e-6 * max(diag, 1e-30))
+    bases = _vertex_bases(v, planes, movable, PLANE_TOLERANCE * max(diag, 1e-30))
     dofs = np.array([b.shape[1] for b in bases], dtype=np.int64)
     # S [3V, D]: vertex i's xyz = its start + its basis times its own unknowns
     col0 = np.concatenate([[0], np.cumsum(dofs)])
