@@ -227,9 +227,10 @@ class Stage3Config:
     """After simplification, move the vertices (faces unchanged) so that the simplified surface lies
     on the dense one on average instead of inside it (meshfusion.mesh.refit; vertices on a flat side
     stay on its plane; the polyhedron is left as it is). Simplification's chords put a 290-face sphere
-    about 0.0015 inside stage 2's mesh; refitted, it is as near the truth as stage 2's mesh. On the
-    forty-first session's 42 default stage-2 meshes (seed 1) it lowered Chamfer-L1 after stage 3 by
-    0.0005 on average, on 24 by more than 0.0001 and raised it on none (docs/stage3_flatten.md)."""
+    about 0.0015 inside stage 2's mesh; refitted, it is about as near the truth as stage 2's mesh. On
+    the 42 default stage-2 meshes of two seeds (the fortieth and forty-first sessions') it lowered
+    Chamfer-L1 after stage 3 by 0.0004 on average, on 23 and 24 prompts by more than 0.0001, and
+    raised it on 1 (by 0.0001) and none (docs/stage3_flatten.md)."""
 
 
 @dataclass
