@@ -578,10 +578,8 @@ def refit_result(result: CleanResult, max_error: float, sides: FlatSides | None 
                 report.pop("reason", None)
                 break
             report["reason"] = "beyond the error bound"
-    seconds = dict(out.get("seconds", {}))
-    seconds["refit"] = time.perf_counter() - t0
-    seconds["total"] = seconds.get("total", 0.0) + seconds["refit"]
-    out["seconds"], out["refit"] = seconds, report
+    out["seconds"], out["refit"] = dict(out.get("seconds", {})), report  # a copy: result.report keeps its own
+    _add_seconds(out, "refit", time.perf_counter() - t0)
     if accepted is None:
         return CleanResult(mesh=result.mesh, report=out, cleaned=result.cleaned)
     if sides is None:  # the reference is the cleaned mesh: its Hausdorff distance is the refitted mesh's now
