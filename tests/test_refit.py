@@ -116,3 +116,27 @@ def test_clean_mesh_leaves_a_box_s_polyhedron_as_it_is():
     assert out.report["polyhedron"]["accepted"]
     assert "refit" not in out.report
     assert len(out.mesh.faces) == 12
+
+
+def _cylinder_with_a_sagging_base_sdf(p: np.ndarray) -> np.ndarray:
+    """As _cylinder_sdf, with the base sagging 0.012 below z = −0.45 at the axis (a shallow dome, as
+    stage 2 leaves a cone's or a cylinder's base), which flattening puts onto one plane."""
+    r2 = p[..., 0] ** 2 + p[..., 1] ** 2
+    sag = 0.012 * np.clip(1 - r2 / 0.25, 0, 1)
+    q, top, bottom = np.sqrt(r2) - 0.5, p[..., 2] - 0.45, -p[..., 2] - 0.45 - sag
+    return np.maximum(q, np.maximum(top, bottom))
+
+
+def test_clean_mesh_reports_the_flattened_mesh_s_own_distance_to_the_cleaned_one():
+    """The flattened path used to report the first simplification's Hausdorff distance, which
+    flattening no longer keeps: here flattening moves the base by more than the 0.2% bound
+    (0.0034), and the report must say so, as a measurement made apart from it does."""
+    dense = marching_cubes_mesh(_cylinder_with_a_sagging_base_sdf, 64)
+    for refit in (False, True):
+        out = clean_mesh(dense, max_error=0.002, planar=planar_settings(True, 20.0, 0.05, False), refit=refit)
+        assert out.report["planar"]["regions"] == 2
+        diag, reported = out.report["bbox_diagonal"], out.report["hausdorff_vs_cleaned"]
+        measured = hausdorff(out.mesh, out.cleaned, n=100000)
+        assert reported > 0.002 * diag
+        assert abs(reported - measured) <= 0.1 * measured, (reported, measured)
+        assert np.isclose(out.report["hausdorff_vs_cleaned_relative"], reported / diag)

@@ -439,7 +439,9 @@ def clean_mesh(
     planar: when given, the flat sides of the cleaned mesh are found (meshfusion.mesh.planar),
         the simplified mesh's vertices on them are put onto their planes, and that flattened mesh
         is simplified again with the same bound. The second bound holds against the flattened
-        mesh; report["planar"] gives how far flattening moved vertices. Before that, where four
+        mesh; report["planar"] gives how far flattening moved vertices, and
+        report["hausdorff_vs_cleaned"] is then the result's own distance to the cleaned mesh, which
+        may exceed max_error by up to that move. Before that, where four
         or more flat sides (found again with planar.polyhedron_max_deviation as their bowing
         bound) close a convex polyhedron whose mean distance to the cleaned mesh is within
         max_error, or POLYHEDRON_MIN_ERROR where max_error is tighter (and none farther than twice
@@ -491,7 +493,25 @@ def clean_mesh(
     }
     report["seconds"] = {k: v + second.report["seconds"].get(k, 0.0) for k, v in first.report["seconds"].items()}
     result = CleanResult(mesh=second.mesh, report=report, cleaned=first.cleaned)
-    return fit_colours(refit_result(result, max_error, sides) if refit else result, max_faces)
+    if refit:
+        result = refit_result(result, max_error, sides)
+    return fit_colours(with_hausdorff_vs_cleaned(result), max_faces)
+
+
+def with_hausdorff_vs_cleaned(result: CleanResult) -> CleanResult:
+    """`result` with report["hausdorff_vs_cleaned"] (and its _relative) measured again, for its
+    mesh against the cleaned one. On the flattened path the first simplification's figure is no
+    longer the mesh's: flattening moved it (by up to planar.max_move of the diagonal), and the
+    second simplification's bound holds against the flattened mesh."""
+    t0 = time.perf_counter()
+    dense_v, dense_f = np.asarray(result.cleaned.vertices, dtype=np.float64), np.asarray(result.cleaned.faces, dtype=np.int64)
+    v, f = np.asarray(result.mesh.vertices, dtype=np.float64), np.asarray(result.mesh.faces, dtype=np.int64)
+    haus = ErrorProbe(dense_v, dense_f)(v, f)
+    diag = result.report["bbox_diagonal"]
+    report = result.report | {"hausdorff_vs_cleaned": haus, "hausdorff_vs_cleaned_relative": haus / diag if diag > 0 else 0.0}
+    report["seconds"] = dict(report["seconds"])
+    _add_seconds(report, "hausdorff", time.perf_counter() - t0)
+    return CleanResult(mesh=result.mesh, report=report, cleaned=result.cleaned)
 
 
 def _add_seconds(report: dict, step: str, seconds: float) -> None:
