@@ -4,7 +4,7 @@ import numpy as np
 import trimesh
 
 from meshfusion.mesh.pipeline import PlanarSettings, clean_mesh
-from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes, level_planes,
+from meshfusion.mesh.planar import (SOFT_RIM_DEG, collapse_short_edges, edge_adjacent_faces, faces_rings_out, find_planar_regions, flatten_onto_planes, folded_faces, level_planes,
                                     plane_of_uncovered_surface, planes_opposite_unpaired_sides, polyhedron_of_planes, project_to_planes, relax_within_planes, rim_angle_deg, settle_soft_rimmed_planes, spread_moves,
                                     smoothed_normals, solidity)
 
@@ -77,10 +77,63 @@ def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
         return int((normal[:, 2] < 0).sum())
 
     assert turned_over(v) > 0
-    out = relax_within_planes(v, f, region, np.array([[0.0, 0.0, 1.0, 0.0]]))
+    out = relax_within_planes(v, v, f, region, np.array([[0.0, 0.0, 1.0, 0.0]]))
     assert turned_over(out) == 0
     np.testing.assert_allclose(out[centre], [2.0, 2.0, 0.0], atol=1e-6)  # the mean of its neighbours
     np.testing.assert_array_equal(np.delete(out, centre, axis=0), np.delete(v, centre, axis=0))  # the rest stays
+
+
+def test_relaxing_moves_only_the_vertices_of_folded_faces():
+    # a 7x7 grid of vertices in z = 0, its inner 4x4 cells the region; one interior vertex pushed
+    # past its neighbour folds its faces. Only that fold's vertices move; the region's other
+    # interior vertices, which smoothing would also have pulled about, stay where they are.
+    n = 7
+    xs, ys = np.meshgrid(np.arange(float(n)), np.arange(float(n)), indexing="ij")
+    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n)], axis=1)
+    v[:, :2] += np.random.default_rng(0).uniform(-0.2, 0.2, (n * n, 2))  # not a regular grid: smoothing would move every vertex
+    f, region = [], []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a, b, c, d = n * i + j, n * (i + 1) + j, n * (i + 1) + j + 1, n * i + j + 1
+            f += [[a, b, c], [a, c, d]]
+            region += [0 if 1 <= i <= 4 and 1 <= j <= 4 else -1] * 2
+    f, region = np.array(f), np.array(region)
+    plane = np.array([[0.0, 0.0, 1.0, 0.0]])
+    np.testing.assert_array_equal(relax_within_planes(v, v, f, region, plane), v)  # nothing folded: nothing moves
+    pushed = v.copy()
+    pushed[n * 2 + 2, 0] += 1.6  # past the vertex at (3, 2)
+    folded = folded_faces(pushed, pushed, f, region, plane)
+    assert folded.any()
+    out = relax_within_planes(pushed, pushed, f, region, plane)
+    normal = np.cross(out[f[:, 1]] - out[f[:, 0]], out[f[:, 2]] - out[f[:, 0]])
+    assert (normal[:, 2] > 0).all()
+    in_a_fold = np.unique(f[folded].ravel())
+    still = np.setdiff1d(np.arange(n * n), in_a_fold)
+    np.testing.assert_array_equal(out[still], pushed[still])
+    assert not np.allclose(out[n * 2 + 2], pushed[n * 2 + 2])
+
+
+def test_clean_mesh_flattens_a_cylinder_s_caps_without_pulling_their_rims_in():
+    """Smoothing every interior vertex of a simplified cap pulled its rim vertices up to 5% of the
+    diagonal inwards (the flattening's cap): at a 0.2% bound the result was 1.7% from the cleaned
+    mesh with 572 faces. Relaxing only the folds, it is within the bound plus the projection's own
+    move, with 170 faces."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from mesh_corpus import marching_cubes_mesh
+
+    def cylinder_sdf(p):
+        q, h = np.hypot(p[..., 0], p[..., 1]) - 0.5, np.abs(p[..., 2]) - 0.45
+        return np.minimum(np.maximum(q, h), 0) + np.hypot(np.maximum(q, 0), np.maximum(h, 0))
+
+    out = clean_mesh(marching_cubes_mesh(cylinder_sdf, 64), max_error=0.002, planar=PlanarSettings(polyhedron=False))
+    r = out.report
+    assert r["planar"]["regions"] == 2
+    assert r["planar"]["max_move_relative"] < 0.01
+    assert r["hausdorff_vs_cleaned_relative"] < 0.002 + r["planar"]["max_move_relative"]
+    assert len(out.mesh.faces) < 250
 
 
 def test_collapse_short_edges_merges_an_edge_flattened_to_a_point():

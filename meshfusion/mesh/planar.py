@@ -405,32 +405,57 @@ def vertex_adjacency(faces: np.ndarray, num_vertices: int):
     return ((adj + adj.T) > 0).astype(np.float64)
 
 
+# A face of a region that projection turned over, or squashed to less than this share of its area,
+# is folded (relax_within_planes).
+FOLD_AREA_SHARE = 0.1
+
+
+def folded_faces(before: np.ndarray, projected: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """[F] bool: the faces [F, 3] of a region (face_region [F] ≥ 0) that the projection of the
+    vertices `before` [V, 3] to `projected` [V, 3] turned over against their plane's normal
+    (planes [R, 4]) or squashed to less than FOLD_AREA_SHARE of their area."""
+    def doubled_area_vectors(v: np.ndarray) -> np.ndarray:  # [F, 3]
+        return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+
+    on = face_region >= 0
+    along_normal = np.zeros(len(faces))
+    along_normal[on] = np.einsum("ij,ij->i", doubled_area_vectors(projected)[on], planes[face_region[on], :3])
+    return on & (along_normal <= FOLD_AREA_SHARE * np.linalg.norm(doubled_area_vectors(before), axis=1))
+
+
 def relax_within_planes(
-    vertices: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray, rounds: int = 20
+    projected: np.ndarray, before: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray, rounds: int = 20
 ) -> np.ndarray:
-    """Vertices [V, 3] with each region's interior vertices (all of whose faces are in that region)
-    moved, round by round, to the mean of their neighbours and back onto the region's plane.
+    """Vertices [V, 3]: `projected` (the vertices `before` [V, 3] put onto their regions' planes)
+    with the vertices of folded faces (``folded_faces``) that are interior to their region (all of
+    whose faces are in it) moved, round by round, to the mean of their neighbours and back onto
+    the region's plane.
 
     Projecting a bumpy patch onto its plane folds the triangles that stood steeply on a bump
     (flipped or squashed in the plane); umbrella smoothing inside the plane unfolds them, and the
-    region's border (its lines and corners) stays where it is.
+    region's border (its lines and corners) stays where it is. Only the folds' vertices move: on a
+    simplified mesh a vertex's neighbours can lie all to one side (a cap's rim vertex joined to the
+    cap's far side), and smoothing every interior vertex took such rim vertices up to 0.5 units
+    inwards (docs/stage3_flatten.md, forty-third session).
     """
     import scipy.sparse as sp
 
-    n = len(vertices)
+    n = len(projected)
     corner_region = np.repeat(face_region, 3)
     ids = faces.ravel()
     lo = np.full(n, np.iinfo(np.int64).max)
     hi = np.full(n, -2)
     np.minimum.at(lo, ids, corner_region)
     np.maximum.at(hi, ids, corner_region)
-    interior = (lo == hi) & (hi >= 0)
-    if not interior.any():
-        return vertices
+    in_a_fold = np.zeros(n, dtype=bool)
+    in_a_fold[faces[folded_faces(before, projected, faces, face_region, planes)].ravel()] = True
+    movable = (lo == hi) & (hi >= 0) & in_a_fold
+    if not movable.any():
+        return projected
     adj = vertex_adjacency(faces, n)
     mean = sp.diags(1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1.0)) @ adj
-    out = np.array(vertices, dtype=np.float64)
-    idx = np.flatnonzero(interior)
+    out = np.array(projected, dtype=np.float64)
+    idx = np.flatnonzero(movable)
     nrm, off = planes[hi[idx], :3], planes[hi[idx], 3]
     for _ in range(rounds):
         p = (mean @ out)[idx]
@@ -503,7 +528,7 @@ def flatten_onto_planes(
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     target = project_to_planes(vertices, faces, face_region, planes)
-    target = relax_within_planes(target, faces, face_region, planes)
+    target = relax_within_planes(target, vertices, faces, face_region, planes)
     delta = target - vertices
     length = np.linalg.norm(delta, axis=1, keepdims=True)
     target = vertices + delta * np.minimum(1.0, max_move / np.maximum(length, 1e-30))
