@@ -441,7 +441,8 @@ def clean_mesh(
         is simplified again with the same bound. The second bound holds against the flattened
         mesh; report["planar"] gives how far flattening moved vertices, and
         report["hausdorff_vs_cleaned"] is then the result's own distance to the cleaned mesh, which
-        may exceed max_error by up to that move. Before that, where four
+        may exceed max_error by about that move plus another max_error (each simplification keeps
+        the bound against its own input). Before that, where four
         or more flat sides (found again with planar.polyhedron_max_deviation as their bowing
         bound) close a convex polyhedron whose mean distance to the cleaned mesh is within
         max_error, or POLYHEDRON_MIN_ERROR where max_error is tighter (and none farther than twice

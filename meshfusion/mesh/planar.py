@@ -406,21 +406,27 @@ def vertex_adjacency(faces: np.ndarray, num_vertices: int):
 
 
 # A face of a region that projection turned over, or squashed to less than this share of its area,
-# is folded (relax_within_planes).
+# is folded (relax_within_planes); faces of less than DEGENERATE_SHARE of the largest face's area
+# before projection are left out (a sliver's sign after projection is rounding).
 FOLD_AREA_SHARE = 0.1
+DEGENERATE_SHARE = 1e-9
 
 
-def folded_faces(before: np.ndarray, projected: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray) -> np.ndarray:
-    """[F] bool: the faces [F, 3] of a region (face_region [F] ≥ 0) that the projection of the
-    vertices `before` [V, 3] to `projected` [V, 3] turned over against their plane's normal
-    (planes [R, 4]) or squashed to less than FOLD_AREA_SHARE of their area."""
-    def doubled_area_vectors(v: np.ndarray) -> np.ndarray:  # [F, 3]
-        return np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+def _doubled_area_vectors(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """[F, 3] the faces' cross products (b − a) × (c − a): their normals times twice their areas."""
+    return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
 
+
+def folded_faces(projected: np.ndarray, before: np.ndarray, faces: np.ndarray, face_region: np.ndarray, planes: np.ndarray) -> np.ndarray:
+    """[F] bool: the faces [F, 3] of a region (face_region [F] ≥ 0) that moving their vertices from
+    `before` [V, 3] to `projected` [V, 3] (onto the planes [R, 4], outward normals) left turned
+    over against their plane's normal or squashed to less than FOLD_AREA_SHARE of their area."""
     on = face_region >= 0
+    area_before = np.linalg.norm(_doubled_area_vectors(before, faces), axis=1)
     along_normal = np.zeros(len(faces))
-    along_normal[on] = np.einsum("ij,ij->i", doubled_area_vectors(projected)[on], planes[face_region[on], :3])
-    return on & (along_normal <= FOLD_AREA_SHARE * np.linalg.norm(doubled_area_vectors(before), axis=1))
+    along_normal[on] = np.einsum("ij,ij->i", _doubled_area_vectors(projected, faces)[on], planes[face_region[on], :3])
+    not_degenerate = area_before > DEGENERATE_SHARE * (area_before.max() if len(faces) else 0.0)
+    return on & not_degenerate & (along_normal <= FOLD_AREA_SHARE * area_before)
 
 
 def relax_within_planes(
@@ -429,14 +435,15 @@ def relax_within_planes(
     """Vertices [V, 3]: `projected` (the vertices `before` [V, 3] put onto their regions' planes)
     with the vertices of folded faces (``folded_faces``) that are interior to their region (all of
     whose faces are in it) moved, round by round, to the mean of their neighbours and back onto
-    the region's plane.
+    the region's plane, until no face is folded (at most `rounds` rounds).
 
     Projecting a bumpy patch onto its plane folds the triangles that stood steeply on a bump
     (flipped or squashed in the plane); umbrella smoothing inside the plane unfolds them, and the
-    region's border (its lines and corners) stays where it is. Only the folds' vertices move: on a
-    simplified mesh a vertex's neighbours can lie all to one side (a cap's rim vertex joined to the
-    cap's far side), and smoothing every interior vertex took such rim vertices up to 0.5 units
-    inwards (docs/stage3_flatten.md, forty-third session).
+    region's border (its lines and corners) stays where it is. Only the folds' vertices move, and
+    only while a fold is left: on a simplified mesh a vertex's neighbours can lie all to one side (a
+    cap's rim vertex joined to the cap's far side), and smoothing every interior vertex for all the
+    rounds took such rim vertices up to 0.55 units inwards (docs/stage3_flatten.md, forty-third
+    session).
     """
     import scipy.sparse as sp
 
@@ -447,8 +454,9 @@ def relax_within_planes(
     hi = np.full(n, -2)
     np.minimum.at(lo, ids, corner_region)
     np.maximum.at(hi, ids, corner_region)
+    folded = folded_faces(projected, before, faces, face_region, planes)
     in_a_fold = np.zeros(n, dtype=bool)
-    in_a_fold[faces[folded_faces(before, projected, faces, face_region, planes)].ravel()] = True
+    in_a_fold[faces[folded].ravel()] = True
     movable = (lo == hi) & (hi >= 0) & in_a_fold
     if not movable.any():
         return projected
@@ -457,9 +465,12 @@ def relax_within_planes(
     out = np.array(projected, dtype=np.float64)
     idx = np.flatnonzero(movable)
     nrm, off = planes[hi[idx], :3], planes[hi[idx], 3]
+    watched = folded.copy()  # the folds the movable vertices can undo
     for _ in range(rounds):
         p = (mean @ out)[idx]
         out[idx] = p - (np.einsum("ij,ij->i", p, nrm) - off)[:, None] * nrm
+        if not (folded_faces(out, before, faces, face_region, planes) & watched).any():
+            break
     return out
 
 
@@ -518,7 +529,8 @@ def flatten_onto_planes(
     Projection (``project_to_planes``), unfolding inside the planes (``relax_within_planes``), each
     move shortened to at most `max_move`, and the other vertices within `max_move` of the moved ones
     carried along smoothly (``spread_moves``; those farther away keep their place). Where a face
-    turned over or crosses another face, its vertices are let go of their planes and carried along
+    turned over (a flat side's face against its plane's normal, any other against its input
+    normal) or crosses another face, its vertices are let go of their planes and carried along
     with the rest instead (up to ``FREEING_ROUNDS`` rounds);
     vertices of faces that still cross keep their input positions, and if crossings remain after
     that the input is returned with gave_up set.
@@ -535,10 +547,15 @@ def flatten_onto_planes(
     fixed = np.zeros(len(vertices), dtype=bool)
     fixed[faces[face_region >= 0].ravel()] = True
     normals_before, _ = _normals_areas(vertices, faces)
+    on_a_side = face_region >= 0
+    reference = np.where(on_a_side[:, None], planes[np.maximum(face_region, 0), :3], normals_before)  # [F, 3]
     for _ in range(FREEING_ROUNDS):
         moved = spread_moves(vertices, faces, target, fixed, reach=max_move)
         normals_after, _ = _normals_areas(moved, faces)
-        turned = np.flatnonzero(np.einsum("ij,ij->i", normals_before, normals_after) < 0)
+        # a flat side's face is turned over where it faces against its plane (unfolding may have
+        # turned one that projection folded back against its input normal: that is not a flip);
+        # any other face, where it faces against its input normal
+        turned = np.flatnonzero(np.einsum("ij,ij->i", reference, normals_after) < 0)
         crossing = np.unique(np.asarray(self_intersecting_pairs(moved, faces)).ravel())
         bad = np.union1d(turned, crossing).astype(np.int64)
         if len(bad) == 0:
