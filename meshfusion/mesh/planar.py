@@ -548,7 +548,8 @@ def flatten_onto_planes(
     fixed[faces[face_region >= 0].ravel()] = True
     normals_before, _ = _normals_areas(vertices, faces)
     on_a_side = face_region >= 0
-    reference = np.where(on_a_side[:, None], planes[np.maximum(face_region, 0), :3], normals_before)  # [F, 3]
+    reference = normals_before.copy()  # [F, 3]
+    reference[on_a_side] = planes[face_region[on_a_side], :3]
     for _ in range(FREEING_ROUNDS):
         moved = spread_moves(vertices, faces, target, fixed, reach=max_move)
         normals_after, _ = _normals_areas(moved, faces)
