@@ -55,11 +55,9 @@ def test_projection_onto_one_two_and_three_planes():
     np.testing.assert_allclose(out[4], [0.2, 0.8, 0], atol=1e-12)  # region 2 only: z = 0
 
 
-def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
-    # a 5x5 grid of vertices in z = 0; the 2x2 cells in the middle are the region, the ring of cells
-    # around them is not; the centre vertex (the region's only interior one) was pushed past its
-    # neighbours, so some of its triangles turned over
-    n = 5
+def _flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A n×n grid of vertices in z = 0 (vertices [n², 3], faces [2(n − 1)², 3] facing +z) and its
+    face regions [2(n − 1)²]: 0 for the cells inside the outer ring of cells, −1 for the ring."""
     xs, ys = np.meshgrid(np.arange(float(n)), np.arange(float(n)), indexing="ij")
     v = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n)], axis=1)
     f, region = [], []
@@ -67,8 +65,16 @@ def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
         for j in range(n - 1):
             a, b, c, d = n * i + j, n * (i + 1) + j, n * (i + 1) + j + 1, n * i + j + 1
             f += [[a, b, c], [a, c, d]]
-            region += [0 if 1 <= i <= 2 and 1 <= j <= 2 else -1] * 2
-    f, region = np.array(f), np.array(region)
+            region += [0 if 1 <= i <= n - 3 and 1 <= j <= n - 3 else -1] * 2
+    return v, np.array(f), np.array(region)
+
+
+def test_relaxing_unfolds_a_flipped_triangle_in_its_plane():
+    # a 5x5 grid of vertices in z = 0; the 2x2 cells in the middle are the region, the ring of cells
+    # around them is not; the centre vertex (the region's only interior one) was pushed past its
+    # neighbours, so some of its triangles turned over
+    n = 5
+    v, f, region = _flat_grid(n)
     centre = n * 2 + 2
     v[centre] = [3.6, 2.0, 0.0]
 
@@ -88,16 +94,8 @@ def test_relaxing_moves_only_the_vertices_of_folded_faces():
     # past its neighbour folds its faces. Only that fold's vertices move; the region's other
     # interior vertices, which smoothing would also have pulled about, stay where they are.
     n = 7
-    xs, ys = np.meshgrid(np.arange(float(n)), np.arange(float(n)), indexing="ij")
-    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n)], axis=1)
+    v, f, region = _flat_grid(n)
     v[:, :2] += np.random.default_rng(0).uniform(-0.2, 0.2, (n * n, 2))  # not a regular grid: smoothing would move every vertex
-    f, region = [], []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a, b, c, d = n * i + j, n * (i + 1) + j, n * (i + 1) + j + 1, n * i + j + 1
-            f += [[a, b, c], [a, c, d]]
-            region += [0 if 1 <= i <= 4 and 1 <= j <= 4 else -1] * 2
-    f, region = np.array(f), np.array(region)
     plane = np.array([[0.0, 0.0, 1.0, 0.0]])
     np.testing.assert_array_equal(relax_within_planes(v, v, f, region, plane), v)  # nothing folded: nothing moves
     pushed = v.copy()
@@ -119,17 +117,10 @@ def _grid_with_a_bump(lift: float, push: float, n: int = 5):
     1 away). Lifted 1 and pushed 1.6, two of its faces lean back (their normals point to −z) and
     projection turns them over; lifted 3 and pushed 0.9, two stand steep and projection leaves them
     2–3% of their area, the right way up."""
-    xs, ys = np.meshgrid(np.arange(float(n)), np.arange(float(n)), indexing="ij")
-    v = np.stack([xs.ravel(), ys.ravel(), np.zeros(n * n)], axis=1)
-    f, region = [], []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a, b, c, d = n * i + j, n * (i + 1) + j, n * (i + 1) + j + 1, n * i + j + 1
-            f += [[a, b, c], [a, c, d]]
-            region += [0 if 1 <= i <= n - 3 and 1 <= j <= n - 3 else -1] * 2
+    v, f, region = _flat_grid(n)
     centre = n * (n // 2) + n // 2
     v[centre] += [push, 0.0, lift]
-    return v, np.array(f), np.array(region), centre, np.array([[0.0, 0.0, 1.0, 0.0]])
+    return v, f, region, centre, np.array([[0.0, 0.0, 1.0, 0.0]])
 
 
 def test_folded_faces_are_the_turned_over_and_the_squashed_ones():
