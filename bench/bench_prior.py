@@ -2,6 +2,7 @@
 
     python bench/bench_prior.py [--samples 16] [--weights PATH] [--update-card]
     python bench/bench_prior.py --camera-only [--weights PATH]   (how far the prior follows the camera, seconds)
+    python bench/bench_prior.py --train-step-only [--threads 2]   (one training step and one batch's renders, ms)
 
 Targets (issue 4): shape and colour right ≥ 95% over 16 samples per training prompt, ≥ 80% on the
 held-out combinations; the view word visibly changes the sample; one SDS call at batch 1 with CFG
@@ -265,6 +266,44 @@ def sds_speeds(weights=None) -> dict:
     return {"sds_ms_batch1_cfg": {str(r): round(sds_speed(r, weights), 2) for r in (32, 64)}}
 
 
+def train_step_speed(weights=None, reps=12) -> dict:
+    """Median ms of one training step of `meshfusion prior train` (batch 64, the v-weighted loss of
+    the shipped prior's command) on the shipped network, from random images, prompts and cameras,
+    and of rendering one training batch (the rest of a step's time)."""
+    import copy
+    import statistics
+
+    from meshfusion.priors.toy_model import RESOLUTION, camera_features, make_scheduler
+    from meshfusion.priors.training import BATCH, LR, loss_weights, training_step
+    from meshfusion.toyworld.dataset import TrainingBatches
+    from meshfusion.toyworld.renderer import ToyRenderer
+
+    model = load_toy_model(weights).train().requires_grad_(True)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=0.0)
+    alphas_cumprod = make_scheduler().alphas_cumprod
+    t_weights = loss_weights(alphas_cumprod, "v")
+    g = torch.Generator().manual_seed(0)
+    step_ms = []
+    for step in range(reps + 3):  # the first 3 warm up
+        x = torch.rand(BATCH, 3, RESOLUTION, RESOLUTION, generator=g) * 2 - 1
+        tokens = torch.randint(0, 5, (BATCH, 4), generator=g)
+        cam = camera_features(torch.rand(BATCH, generator=g) * 360, torch.rand(BATCH, generator=g) * 90 - 10, torch.full((BATCH,), 2.3))
+        t = torch.randint(0, 1000, (BATCH,), generator=g)
+        noise = torch.randn(x.shape, generator=g)
+        t0 = time.perf_counter()
+        training_step(model, ema, opt, x, tokens, cam, t, noise, alphas_cumprod, t_weights, "v", step)
+        step_ms.append((time.perf_counter() - t0) * 1000)
+    data = TrainingBatches(ToyRenderer(size=RESOLUTION, max_batch=BATCH), seed=1, marked_share=0.4)
+    render_ms = []
+    for _ in range(reps + 1):
+        t0 = time.perf_counter()
+        data.next(BATCH)
+        render_ms.append((time.perf_counter() - t0) * 1000)
+    return {"batch": BATCH, "train_step_ms": round(statistics.median(step_ms[3:]), 1),
+            "render_batch_ms": round(statistics.median(render_ms[1:]), 1)}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--samples", type=int, default=16)
@@ -278,8 +317,13 @@ def main():
     ap.add_argument("--sds-only", action="store_true", help="only time the SDS call (a few seconds)")
     ap.add_argument("--camera-only", action="store_true", help="only measure how far the prior follows the camera (seconds)")
     ap.add_argument("--plain-only", action="store_true", help="training prompts without marks only (a quick check mid-training)")
+    ap.add_argument("--train-step-only", action="store_true",
+                    help="only time one training step and one training batch's renders (a minute)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.train_step_only:
+        print(json.dumps({"threads": args.threads, **train_step_speed(args.weights)}, indent=2))
+        return
     if args.sds_only:
         print(json.dumps({"threads": args.threads, **sds_speeds(args.weights)}, indent=2))
         return

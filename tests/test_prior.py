@@ -261,3 +261,29 @@ def test_harmonics_copy_predicts_the_same_and_round_trips(tmp_path, random_weigh
         torch.testing.assert_close(loaded(x, t, tokens, cam), wide(x, t, tokens, cam))
     with pytest.raises(ValueError, match="already has camera harmonics"):
         with_harmonics(wide, 3)
+
+
+def test_a_training_step_warms_up_the_learning_rate_and_moves_the_ema_by_its_decay():
+    """training_step at step 0: AdamW runs at LR / WARMUP_STEPS, the weights move, and the EMA is
+    0.1 · itself + 0.9 · the new weights (its decay min(0.999, (1 + step) / (10 + step)) at step 0)."""
+    import copy
+
+    from meshfusion.priors.toy_model import ToyDiffusionModel, make_scheduler
+    from meshfusion.priors.training import LR, WARMUP_STEPS, loss_weights, training_step
+
+    torch.manual_seed(0)
+    model = ToyDiffusionModel()
+    start = copy.deepcopy(model)
+    ema = copy.deepcopy(model).requires_grad_(False)
+    opt = torch.optim.AdamW(model.parameters(), lr=LR, weight_decay=0.0)
+    ac = make_scheduler().alphas_cumprod
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(2, 3, 32, 32, generator=g) * 2 - 1
+    loss = training_step(model, ema, opt, x, prompt_tokens([ToyPrompt("cube", "red"), None]), torch.zeros(2, 6),
+                         torch.tensor([100, 900]), torch.randn(x.shape, generator=g), ac, loss_weights(ac, "eps"), "eps", step=0)
+    assert loss.ndim == 0 and torch.isfinite(loss) and not loss.requires_grad
+    assert opt.param_groups[0]["lr"] == pytest.approx(LR / WARMUP_STEPS)
+    moved = [(p - q).abs().max().item() for p, q in zip(model.parameters(), start.parameters())]
+    assert max(moved) == pytest.approx(LR / WARMUP_STEPS, rel=0.1)  # Adam's first step moves an entry by the lr (float32 rounding aside)
+    for e, p, q in zip(ema.parameters(), model.parameters(), start.parameters()):
+        assert torch.allclose(e, 0.1 * q + 0.9 * p, atol=1e-7)

@@ -78,6 +78,41 @@ def _ema_update(ema: torch.nn.Module, model: torch.nn.Module, step: int) -> None
             pe.mul_(decay).add_(pm.detach(), alpha=1 - decay)
 
 
+def training_step(
+    model: torch.nn.Module,
+    ema: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    x: torch.Tensor,  # [B, 3, H, W] in [-1, 1]
+    tokens: torch.Tensor,  # [B, 4] slot indices (0 where the text is dropped)
+    cam: torch.Tensor,  # [B, 6] camera_features (0 where the camera is dropped)
+    t: torch.Tensor,  # [B] diffusion steps in [0, 1000)
+    noise: torch.Tensor,  # [B, 3, H, W]
+    alphas_cumprod: torch.Tensor,  # [1000]
+    t_weights: torch.Tensor,  # [1000] loss_weights
+    loss_weighting: str,
+    step: int,
+    device: str = "cpu",
+) -> torch.Tensor:
+    """One optimisation step of the recipe on a drawn batch: noise the images to x_t, predict the
+    noise, the (weighted) MSE, backward, gradient clipping at 1, AdamW at the warmed-up learning
+    rate, the EMA. Returns the loss (a 0-d tensor)."""
+    a = alphas_cumprod[t].view(-1, 1, 1, 1)
+    x_t = a.sqrt() * x + (1 - a).sqrt() * noise
+    for g in opt.param_groups:
+        g["lr"] = LR * min(1.0, (step + 1) / WARMUP_STEPS)
+    eps_hat = model(x_t, t, tokens.to(device), cam.to(device))
+    if loss_weighting == "eps":
+        loss = torch.nn.functional.mse_loss(eps_hat, noise.to(device))
+    else:
+        loss = (t_weights[t.to(device)] * (eps_hat - noise.to(device)).square().mean(dim=(1, 2, 3))).mean()
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+    opt.step()
+    _ema_update(ema, model, step)
+    return loss.detach()
+
+
 def export_weights(ema: ToyDiffusionModel, path: Path, card: dict) -> None:
     """Write the EMA weights (safetensors, with the architecture) and the card (JSON) beside them."""
     from meshfusion.checkpoint import atomic_write_text
@@ -190,20 +225,7 @@ def train_prior(
         cam[torch.rand(BATCH, generator=gen) < CAMERA_DROPOUT] = 0.0
         t = torch.randint(0, 1000, (BATCH,), generator=gen)
         noise = torch.randn(x.shape, generator=gen)
-        a = alphas_cumprod[t].view(-1, 1, 1, 1)
-        x_t = a.sqrt() * x + (1 - a).sqrt() * noise
-        for g in opt.param_groups:
-            g["lr"] = LR * min(1.0, (step + 1) / WARMUP_STEPS)
-        eps_hat = model(x_t, t, tokens.to(device), cam.to(device))
-        if loss_weighting == "eps":
-            loss = torch.nn.functional.mse_loss(eps_hat, noise.to(device))
-        else:
-            loss = (t_weights[t.to(device)] * (eps_hat - noise.to(device)).square().mean(dim=(1, 2, 3))).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        _ema_update(ema, model, step)
+        loss = training_step(model, ema, opt, x, tokens, cam, t, noise, alphas_cumprod, t_weights, loss_weighting, step, device)
         step += 1
         now = time.time()
         elapsed += now - t_last
