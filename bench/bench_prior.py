@@ -269,7 +269,8 @@ def sds_speeds(weights=None) -> dict:
 def train_step_speed(weights=None, reps=12) -> dict:
     """Median ms of one training step of `meshfusion prior train` (batch 64, the v-weighted loss of
     the shipped prior's command) on the shipped network, from random images, prompts and cameras,
-    and of rendering one training batch (the rest of a step's time)."""
+    and of rendering one training batch (most of the rest of a loop iteration: the captions' tokens
+    and the dropout and noise draws are left out)."""
     import copy
     import statistics
 
