@@ -465,11 +465,10 @@ def relax_within_planes(
     out = np.array(projected, dtype=np.float64)
     idx = np.flatnonzero(movable)
     nrm, off = planes[hi[idx], :3], planes[hi[idx], 3]
-    watched = folded.copy()  # the folds the movable vertices can undo
     for _ in range(rounds):
         p = (mean @ out)[idx]
         out[idx] = p - (np.einsum("ij,ij->i", p, nrm) - off)[:, None] * nrm
-        if not (folded_faces(out, before, faces, face_region, planes) & watched).any():
+        if not (folded_faces(out, before, faces, face_region, planes) & folded).any():  # the first folds are undone
             break
     return out
 
